@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import torch
 
+from deltaflow.ops.grouping import group_keys
+from deltaflow.ops.scatter import Segments
+
 
 def delta_coefficients(num_frames: int, decay: float) -> list[float]:
     """Weight of each frame's voxel features, oldest → newest (the last is P_t)."""
@@ -39,7 +42,5 @@ def sparse_delta_rows(keys: torch.Tensor, feats: torch.Tensor, frame: torch.Tens
                       decay: float) -> tuple[torch.Tensor, torch.Tensor]:
     """The same over concatenated rows: ``frame[i]`` (0 = oldest) says which frame row i belongs to."""
     coefs = torch.tensor(delta_coefficients(num_frames, decay), dtype=feats.dtype, device=feats.device)
-    union, inverse = torch.unique(keys, sorted=True, return_inverse=True)
-    out = feats.new_zeros((union.numel(), feats.shape[1]))
-    out.index_add_(0, inverse, feats * coefs[frame][:, None])
-    return union, out
+    groups = group_keys(keys)
+    return groups.unique, Segments.from_groups(groups).sum(feats, weights=coefs[frame])

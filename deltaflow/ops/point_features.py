@@ -3,19 +3,24 @@
 Each point gets 9 values ``[x, y, z, p − mean(voxel points), p − voxel centre]`` → Linear(9→16, no
 bias) → BatchNorm1d(eps 1e-3, momentum 0.01) → ReLU; the voxel feature is the mean over its points.
 Module names match the reference checkpoints (``feature_net.pfn_layers.0.{0,1}``).
+
+In eval mode the net runs folded: with BatchNorm's running statistics folded into the Linear weights
+A = [A₁ A₂ A₃] (one 16×3 block per decoration group), the pre-activation of point p in voxel v is
+(A₁+A₂+A₃)·p + (shift − A₂·mean_v − A₃·centre_v): one 3→16 product per point plus a per-voxel
+term. No (K, 9) decoration is built and BatchNorm is not a pass of its own, which roughly halves
+the per-frame encoder time (it runs once per frame, so it sets how runtime grows with num_frames).
 """
 from __future__ import annotations
 
 import torch
 from torch import nn
 
-from deltaflow.ops.scatter import scatter_mean
 from deltaflow.ops.voxelize import VoxelAssignment
 
 
 def decorate_points(points: torch.Tensor, vox: VoxelAssignment, voxel_size, range_min) -> torch.Tensor:
     """(K, 9) decoration of the kept points (points already filtered by ``vox.kept``)."""
-    mean = scatter_mean(points, vox.point_to_voxel, vox.num_voxels, vox.num_points)
+    mean = vox.segments.mean(points)
     f_cluster = points - mean[vox.point_to_voxel]
     vs = torch.tensor(voxel_size, dtype=points.dtype, device=points.device)
     # Centre as the reference computes it: c·v + (v/2 + min), offset folded in double then cast.
@@ -40,5 +45,28 @@ class PointFeatureNet(nn.Module):
 
     def forward(self, decorated: torch.Tensor, vox: VoxelAssignment) -> tuple[torch.Tensor, torch.Tensor]:
         point_feats = self.pfn_layers[0](decorated)
-        voxel_feats = scatter_mean(point_feats, vox.point_to_voxel, vox.num_voxels, vox.num_points)
+        voxel_feats = vox.segments.mean(point_feats)
+        return point_feats, voxel_feats
+
+    def folded_weights(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(9, C) weights with BatchNorm's running statistics folded in, and the (C,) shift."""
+        linear, bn = self.pfn_layers[0][0], self.pfn_layers[0][1]
+        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        return (linear.weight * scale[:, None]).T, bn.bias - bn.running_mean * scale
+
+    def encode(self, points: torch.Tensor, vox: VoxelAssignment, voxel_size, range_min) -> tuple[torch.Tensor, torch.Tensor]:
+        """Point and voxel features of the kept points: ``forward(decorate_points(…))``, folded in eval mode."""
+        if self.training:  # BatchNorm uses batch statistics: no folding
+            return self(decorate_points(points, vox, voxel_size, range_min), vox)
+        a, shift = self.folded_weights()
+        a_point, a_mean, a_centre = a[0:3], a[3:6], a[6:9]
+        mean = vox.segments.mean(points)
+        vs = torch.tensor(voxel_size, dtype=points.dtype, device=points.device)
+        offset = torch.tensor([v / 2 + m for v, m in zip(voxel_size, range_min)], dtype=points.dtype,
+                              device=points.device)
+        centre = vox.voxel_coords[:, 1:4].to(points.dtype) * vs + offset
+        per_voxel = torch.addmm(shift, mean, -a_mean).addmm_(centre, a_centre, alpha=-1.0)
+        point_feats = torch.addmm(per_voxel.index_select(0, vox.point_to_voxel), points,
+                                  a_point + a_mean + a_centre).relu_()
+        voxel_feats = vox.segments.mean(point_feats)
         return point_feats, voxel_feats

@@ -1,7 +1,11 @@
 """Segment reductions over a row index (sparse: no dense canvas)."""
 from __future__ import annotations
 
+import warnings
+
 import torch
+
+from deltaflow.ops.grouping import KeyGroups
 
 
 def scatter_sum(values: torch.Tensor, index: torch.Tensor, num_segments: int) -> torch.Tensor:
@@ -17,3 +21,64 @@ def scatter_mean(values: torch.Tensor, index: torch.Tensor, num_segments: int,
         counts = torch.bincount(index, minlength=num_segments)
     denom = counts.clamp(min=1).to(values.dtype)
     return total / denom.view(-1, *([1] * (values.dim() - 1)))
+
+
+class Segments:
+    """N rows grouped into S segments (row i in segment ``index[i]``): per-segment sums and means.
+
+    Without autograd on CPU a sum is one product with the (S × N) 0/1 — or weight — matrix in CSR
+    form, whose rows are the segments' rows in ``order``: PyTorch's sparse-dense product reads each
+    value row once and is about 4× faster than ``index_add_`` for 16 columns on this CPU (and row-
+    parallel, so the result does not depend on the thread count). With autograd, or on GPU, it is
+    ``index_add_``.
+    """
+
+    def __init__(self, groups: KeyGroups):
+        self.groups = groups
+        self.counts, self.order = groups.counts, groups.order
+        self._crow: torch.Tensor | None = None
+        self._ones: dict[torch.dtype, torch.Tensor] = {}
+
+    @classmethod
+    def from_groups(cls, groups: KeyGroups) -> "Segments":
+        return cls(groups)
+
+    @property
+    def index(self) -> torch.Tensor:
+        """(N,) segment of each row."""
+        return self.groups.inverse
+
+    @property
+    def num_segments(self) -> int:
+        return int(self.counts.numel())
+
+    def _use_csr(self, values: torch.Tensor) -> bool:
+        return (values.device.type == "cpu" and values.dim() == 2 and values.shape[0] > 0
+                and values.dtype in (torch.float32, torch.float64)
+                and not (torch.is_grad_enabled() and values.requires_grad))
+
+    def _matrix(self, row_values: torch.Tensor) -> torch.Tensor:
+        if self._crow is None:
+            self._crow = torch.cat([self.counts.new_zeros(1), torch.cumsum(self.counts, 0)])
+        with warnings.catch_warnings():  # "sparse CSR support is in beta": the product used here is stable
+            warnings.simplefilter("ignore", UserWarning)
+            return torch.sparse_csr_tensor(self._crow, self.order, row_values,
+                                           size=(self.num_segments, self.order.numel()), check_invariants=False)
+
+    def sum(self, values: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+        """(S, C) Σ over each segment's rows of ``weights[i] · values[i]`` (weights default to 1)."""
+        if not self._use_csr(values):
+            rows = values if weights is None else values * weights.to(values.dtype)[:, None]
+            return scatter_sum(rows, self.index, self.num_segments)
+        if weights is None:
+            if values.dtype not in self._ones:
+                self._ones[values.dtype] = self._matrix(torch.ones(values.shape[0], dtype=values.dtype))
+            matrix = self._ones[values.dtype]
+        else:
+            matrix = self._matrix(weights.to(values.dtype)[self.order])
+        return matrix @ values
+
+    def mean(self, values: torch.Tensor) -> torch.Tensor:
+        """(S, C) mean of each segment's rows (segments without rows give 0)."""
+        denom = self.counts.clamp(min=1).to(values.dtype)
+        return self.sum(values) / denom[:, None]

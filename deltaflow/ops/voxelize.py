@@ -10,21 +10,30 @@ from dataclasses import dataclass
 
 import torch
 
+from deltaflow.ops.grouping import group_keys
+from deltaflow.ops.scatter import Segments
+
 
 @dataclass
 class VoxelAssignment:
     """Which voxel each in-range point falls in, for one frame of a batch."""
 
     kept: torch.Tensor            # (N,) bool: finite and inside the grid
-    point_coords: torch.Tensor    # (K, 4) int64 [b, x, y, z] of the kept points
+    kept_rows: torch.Tensor       # (K,) int64 rows of the kept points (``nonzero(kept)``)
     point_to_voxel: torch.Tensor  # (K,) int64 row into voxel_coords / voxel_keys
     voxel_coords: torch.Tensor    # (V, 4) int64, sorted by key
     voxel_keys: torch.Tensor      # (V,) int64 sorted linear keys
     num_points: torch.Tensor      # (V,) int64 points per voxel
+    segments: Segments            # the kept points grouped by voxel, for per-voxel sums and means
 
     @property
     def num_voxels(self) -> int:
         return int(self.voxel_keys.numel())
+
+    @property
+    def point_coords(self) -> torch.Tensor:
+        """(K, 4) int64 [b, x, y, z] of the kept points."""
+        return self.voxel_coords[self.point_to_voxel]
 
 
 def linear_keys(coords: torch.Tensor, spatial_shape: tuple[int, ...]) -> torch.Tensor:
@@ -52,21 +61,22 @@ def point_voxel_coords(
     range_min: tuple[float, ...],
     grid_size: tuple[int, ...],
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-point integer voxel coordinates (N, D) and the in-grid mask (N,), in the points' dtype.
+    """Per-point voxel coordinates (N, D) as whole floats of the points' dtype, and the in-grid mask (N,).
 
     The arithmetic is the reference's (float32 ``floor((p − min) / voxel)``), so points on a voxel
-    border land in the same voxel as there.
+    border land in the same voxel as there. NaN and ±Inf coordinates fail the range test (every
+    comparison with NaN is false), so they are never kept. Rows of non-kept points are meaningless.
     """
     dev, dt = points.device, points.dtype
     vs = torch.tensor(voxel_size, dtype=dt, device=dev)
     lo = torch.tensor(range_min, dtype=dt, device=dev)
-    grid = torch.tensor(grid_size, dtype=torch.int64, device=dev)
     c = torch.floor((points - lo) / vs)
-    finite = torch.isfinite(points).all(dim=1)
-    c = torch.where(finite[:, None], c, torch.full_like(c, -1))
-    ci = c.to(torch.int64)
-    inside = finite & (ci >= 0).all(dim=1) & (ci < grid).all(dim=1)
-    return ci, inside
+    inside = None
+    for d, size in enumerate(grid_size):  # column by column: faster than a (N, D) compare + all(dim=1)
+        col = c[:, d]
+        ok = (col >= 0) & (col < size)
+        inside = ok if inside is None else inside & ok
+    return c, inside
 
 
 def voxelize(
@@ -77,17 +87,24 @@ def voxelize(
     grid_size: tuple[int, int, int],
 ) -> VoxelAssignment:
     """Assign (N, 3) points of a concatenated batch to voxels."""
-    ci, kept = point_voxel_coords(points[:, :3], voxel_size, point_cloud_range[:3], grid_size)
-    pc = torch.cat([batch_index[kept, None].to(torch.int64), ci[kept]], dim=1)
-    keys = linear_keys(pc, grid_size)
-    voxel_keys, inverse, counts = torch.unique(keys, sorted=True, return_inverse=True, return_counts=True)
+    c, kept = point_voxel_coords(points[:, :3], voxel_size, point_cloud_range[:3], grid_size)
+    kept_rows = torch.nonzero(kept).squeeze(1)
+    ci = c.index_select(0, kept_rows).to(torch.int64)
+    b = batch_index.index_select(0, kept_rows).to(torch.int64)
+    keys = b
+    for d, size in enumerate(grid_size):
+        keys = keys * int(size) + ci[:, d]
+    groups = group_keys(keys)
+    first = groups.first
+    voxel_coords = torch.cat([b.index_select(0, first)[:, None], ci.index_select(0, first)], dim=1)
     return VoxelAssignment(
         kept=kept,
-        point_coords=pc,
-        point_to_voxel=inverse,
-        voxel_coords=coords_from_keys(voxel_keys, grid_size),
-        voxel_keys=voxel_keys,
-        num_points=counts,
+        kept_rows=kept_rows,
+        point_to_voxel=groups.inverse,
+        voxel_coords=voxel_coords,
+        voxel_keys=groups.unique,
+        num_points=groups.counts,
+        segments=Segments.from_groups(groups),
     )
 
 

@@ -29,3 +29,25 @@ def test_voxel_feature_is_mean_of_point_features():
     for v in range(vox.num_voxels):
         assert torch.allclose(vf[v], pf[vox.point_to_voxel == v].mean(0), atol=1e-6)
     assert torch.allclose(scatter_mean(pf, vox.point_to_voxel, vox.num_voxels), vf)
+
+
+def test_folded_eval_encoder_equals_decorate_then_net():
+    """Eval mode folds BatchNorm into the Linear and never builds the (K, 9) decoration; same result."""
+    torch.manual_seed(0)
+    net = PointFeatureNet(16)
+    with torch.no_grad():  # non-trivial running statistics and affine parameters
+        bn = net.pfn_layers[0][1]
+        bn.running_mean.uniform_(-1, 1), bn.running_var.uniform_(0.5, 2), bn.weight.uniform_(0.5, 2)
+        bn.bias.uniform_(-0.5, 0.5)
+    net.eval()
+    voxel, rng = (0.15, 0.15, 0.15), (-38.4, -38.4, -3.0, 38.4, 38.4, 3.0)
+    pts = torch.rand(5000, 3) * torch.tensor([76.8, 76.8, 6.0]) + torch.tensor([-38.4, -38.4, -3.0])
+    vox = voxelize(pts, torch.zeros(5000, dtype=torch.long), voxel, rng, (512, 512, 40))
+    kept = pts[vox.kept]
+    pf_ref, vf_ref = net(decorate_points(kept, vox, voxel, rng[:3]), vox)
+    pf, vf = net.encode(kept, vox, voxel, rng[:3])
+    assert (pf_ref > 0).float().mean() > 0.2  # the ReLU is active on a good share of points
+    assert torch.allclose(pf, pf_ref, atol=2e-5) and torch.allclose(vf, vf_ref, atol=2e-5)
+    net.train()  # training uses batch statistics: the plain path
+    pf_train, _ = net.encode(kept, vox, voxel, rng[:3])
+    assert torch.equal(pf_train, net(decorate_points(kept, vox, voxel, rng[:3]), vox)[0])
