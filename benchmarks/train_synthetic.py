@@ -2,8 +2,9 @@
 
     python benchmarks/train_synthetic.py [--seed S] [--minutes M] [--out DIR]
 
-1. simulates ``--train-logs`` training logs (seed S) and ``--heldout-logs`` held-out logs (seed S + 1000)
-   with deltaflow.sim, preprocesses them to HDF5 (cached in DIR, resumable);
+1. simulates ``--train-logs`` training logs of ``--frames-per-log`` sweeps (seed S) and
+   ``--heldout-logs`` held-out logs of ``--heldout-frames`` sweeps (seed S + 1000) with deltaflow.sim,
+   preprocesses them to HDF5 (cached in DIR, resumable);
 2. trains deltaflow-cpu-small three times, in turn, each in its own process so its peak memory is
    its own: ΔFlow 5 frames, ΔFlow 2 frames, ΔFlow 5 frames with the DeFlow loss only. All three train
    the same number of steps (a fair comparison), set from measured step times so that together they
@@ -43,18 +44,20 @@ def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
-def prepare_data(out: Path, seed: int, train_logs: int, heldout_logs: int, frames: int, sim_preset: str):
+def prepare_data(out: Path, seed: int, train_logs: int, heldout_logs: int, frames: int, heldout_frames: int,
+                 sim_preset: str):
     from deltaflow.data.preprocess import preprocess_av2
     from deltaflow.sim import simulate_dataset
 
-    for split, n, s in (("train", train_logs, seed), ("heldout", heldout_logs, seed + 1000)):
+    for split, n, s, n_frames in (("train", train_logs, seed, frames),
+                                  ("heldout", heldout_logs, seed + 1000, heldout_frames)):
         raw, h5 = out / "raw" / split, out / "h5" / split
         t = time.time()
-        simulate_dataset(raw, num_logs=n, num_frames=frames, seed=s, preset=sim_preset, progress=True)
+        simulate_dataset(raw, num_logs=n, num_frames=n_frames, seed=s, preset=sim_preset, progress=True)
         summary = preprocess_av2(raw, h5, progress=True)
         if not summary.ok:
             raise RuntimeError(f"preprocessing {raw} failed: {summary}")
-        print(f"[data] {split}: {n} logs × {frames} frames (seed {s}) in {time.time() - t:.0f} s → {h5}", flush=True)
+        print(f"[data] {split}: {n} logs × {n_frames} frames (seed {s}) in {time.time() - t:.0f} s → {h5}", flush=True)
 
 
 def run_config(overrides: list[str]):
@@ -222,9 +225,11 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=30.0, help="training budget for the three variants together")
     ap.add_argument("--out", default=str(Path(tempfile.gettempdir()) / "deltaflow_train_synthetic"),
                     help="work folder (simulated and preprocessed logs are cached there)")
-    ap.add_argument("--train-logs", type=int, default=4)
+    # Many short logs: with 4 logs × 40 sweeps the model overfit (train 0.18 vs held-out 0.42 Mean Dynamic).
+    ap.add_argument("--train-logs", type=int, default=32)
+    ap.add_argument("--frames-per-log", type=int, default=30, help="sweeps per training log")
     ap.add_argument("--heldout-logs", type=int, default=2)
-    ap.add_argument("--frames-per-log", type=int, default=40)
+    ap.add_argument("--heldout-frames", type=int, default=40, help="sweeps per held-out log")
     ap.add_argument("--sim-preset", default="av2")
     ap.add_argument("--steps", type=int, default=0,
                     help="steps per variant (default: as many as fit in --minutes at the measured speed)")
@@ -243,12 +248,14 @@ def main() -> int:
         return child(args)
 
     # One folder per data setting: cached logs are reused only for identical simulation arguments.
-    tag = f"seed{args.seed}-{args.train_logs}+{args.heldout_logs}x{args.frames_per_log}-{args.sim_preset}"
+    tag = (f"seed{args.seed}-{args.train_logs}x{args.frames_per_log}+{args.heldout_logs}x{args.heldout_frames}"
+           f"-{args.sim_preset}")
     out = Path(args.out) / tag
     args.out = str(out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.time()
-    prepare_data(out, args.seed, args.train_logs, args.heldout_logs, args.frames_per_log, args.sim_preset)
+    prepare_data(out, args.seed, args.train_logs, args.heldout_logs, args.frames_per_log, args.heldout_frames,
+                 args.sim_preset)
 
     # Every variant trains the same number of steps (a fair comparison of frames and losses); the
     # count is set from measured step times so that all three fit in the budget.
@@ -293,6 +300,7 @@ def main() -> int:
     summary["profiles"] = profiles
     summary["settings"] = {"seed": args.seed, "minutes": args.minutes, "steps_per_variant": steps, "train_logs": args.train_logs,
                            "heldout_logs": args.heldout_logs, "frames_per_log": args.frames_per_log,
+                           "heldout_frames": args.heldout_frames,
                            "eval_frames": args.eval_frames, "preset": PRESET, "wall_s": time.time() - t_start}
     print(json.dumps(summary, allow_nan=True))
     return 0

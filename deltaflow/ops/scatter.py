@@ -23,6 +23,24 @@ def scatter_mean(values: torch.Tensor, index: torch.Tensor, num_segments: int,
     return total / denom.view(-1, *([1] * (values.dim() - 1)))
 
 
+def sum_matrix(rows: torch.Tensor | None, num_rows: int, order: torch.Tensor | None = None,
+               counts: torch.Tensor | None = None, values: torch.Tensor | None = None,
+               dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """(num_rows × N) CSR matrix M with M[rows[i], i] = values[i] (1 by default): ``M @ X`` adds row i
+    of X into output row ``rows[i]``. ``order`` (the columns sorted by row, stable) and ``counts``
+    (columns per row) may be passed when already known."""
+    if order is None:
+        order = torch.argsort(rows, stable=True)
+    if counts is None:
+        counts = torch.bincount(rows, minlength=num_rows)
+    crow = torch.cat([counts.new_zeros(1), torch.cumsum(counts, 0)])
+    vals = (torch.ones(order.numel(), dtype=dtype, device=order.device) if values is None
+            else values.to(dtype).index_select(0, order))
+    with warnings.catch_warnings():  # "sparse CSR support is in beta": the product used here is stable
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.sparse_csr_tensor(crow, order, vals, size=(num_rows, order.numel()), check_invariants=False)
+
+
 class Segments:
     """N rows grouped into S segments (row i in segment ``index[i]``): per-segment sums and means.
 
@@ -36,7 +54,6 @@ class Segments:
     def __init__(self, groups: KeyGroups):
         self.groups = groups
         self.counts, self.order = groups.counts, groups.order
-        self._crow: torch.Tensor | None = None
         self._ones: dict[torch.dtype, torch.Tensor] = {}
 
     @classmethod
@@ -57,26 +74,20 @@ class Segments:
                 and values.dtype in (torch.float32, torch.float64)
                 and not (torch.is_grad_enabled() and values.requires_grad))
 
-    def _matrix(self, row_values: torch.Tensor) -> torch.Tensor:
-        if self._crow is None:
-            self._crow = torch.cat([self.counts.new_zeros(1), torch.cumsum(self.counts, 0)])
-        with warnings.catch_warnings():  # "sparse CSR support is in beta": the product used here is stable
-            warnings.simplefilter("ignore", UserWarning)
-            return torch.sparse_csr_tensor(self._crow, self.order, row_values,
-                                           size=(self.num_segments, self.order.numel()), check_invariants=False)
+    def _matrix(self, dtype: torch.dtype, weights: torch.Tensor | None = None) -> torch.Tensor:
+        return sum_matrix(None, self.num_segments, order=self.order, counts=self.counts, values=weights,
+                          dtype=dtype)
 
     def sum(self, values: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
         """(S, C) Σ over each segment's rows of ``weights[i] · values[i]`` (weights default to 1)."""
         if not self._use_csr(values):
             rows = values if weights is None else values * weights.to(values.dtype)[:, None]
             return scatter_sum(rows, self.index, self.num_segments)
-        if weights is None:
-            if values.dtype not in self._ones:
-                self._ones[values.dtype] = self._matrix(torch.ones(values.shape[0], dtype=values.dtype))
-            matrix = self._ones[values.dtype]
-        else:
-            matrix = self._matrix(weights.to(values.dtype)[self.order])
-        return matrix @ values
+        if weights is not None:
+            return self._matrix(values.dtype, weights) @ values
+        if values.dtype not in self._ones:
+            self._ones[values.dtype] = self._matrix(values.dtype)
+        return self._ones[values.dtype] @ values
 
     def mean(self, values: torch.Tensor) -> torch.Tensor:
         """(S, C) mean of each segment's rows (segments without rows give 0)."""

@@ -1,10 +1,12 @@
 # A ΔFlow that trains in minutes on 2 CPU cores (synthetic logs, benchmarks/train_synthetic.py).
-# 0.4 m voxels over ±38.4 m (the bucketed metric scores points within 35 m) and z ±3.2 m give a
-# 192×192×16 grid (every axis divisible by 16 for the 4-level U-Net); one block per stage and
-# quarter-width planes (834k parameters instead of 19.9 M).
+# 0.2 m voxels over ±38.4 m (the bucketed metric scores points within 35 m) and z ±3.2 m give a
+# 384×384×32 grid (every axis divisible by 16 for the 4-level U-Net); one block per stage and
+# quarter-width planes (834k parameters instead of 19.9 M). 0.4 m voxels train ~1.8× faster per step
+# but were measured clearly less accurate at equal steps (held-out Mean Dynamic 0.33 vs 0.26): a
+# pedestrian is one 0.4 m voxel wide.
 model:
   name: deltaflow
-  voxel_size: [0.4, 0.4, 0.4]
+  voxel_size: [0.2, 0.2, 0.2]
   point_cloud_range: [-38.4, -38.4, -3.2, 38.4, 38.4, 3.2]
   num_frames: 5
   decay_factor: 0.4

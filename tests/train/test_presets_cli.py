@@ -35,7 +35,7 @@ def test_paper_recipes():
 def test_cpu_small_grid_is_divisible_by_16():
     cfg = load_run_config("deltaflow-cpu-small")
     model = DeltaFlowConfig.model_validate(cfg.model)
-    assert model.grid_size == (192, 192, 16)
+    assert model.grid_size == (384, 384, 32)
     assert all(n % 16 == 0 for n in model.grid_size)
     assert "allow_indivisible_grid" not in cfg.model
 

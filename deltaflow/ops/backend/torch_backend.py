@@ -13,55 +13,147 @@ import math
 
 import torch
 
+from deltaflow.ops.scatter import sum_matrix
 from deltaflow.ops.sparse_tensor import SparseTensor, down_map, inverse_map, subm_map
 
 
-class _GatherGemmScatter(torch.autograd.Function):
-    """``out[o_k] += in[i_k] @ W_k`` over kernel offsets k, with an optional dense term ``in @ W_c``
-    (the centre of a submanifold kernel, whose pairs are the identity).
+# Pairs per chunk: the gathered rows and products of a chunk stay far below glibc's 32 MB mmap
+# threshold at the channel counts of these networks, so their buffers are reused from the heap instead
+# of being page-faulted in anew by every conv (which made one whole-map buffer slower than index_add_).
+PAIRS_PER_CHUNK = 65536
 
-    Autograd through index_select + mm would keep every offset's gathered rows alive until backward
-    (27 copies of the input at k3); this Function keeps only the input and the index lists and
-    gathers again in backward, so training memory stays close to inference memory.
+
+class _Chunk:
+    """Consecutive kernel offsets of a map: their pairs (offset-major) and CSR sum matrices."""
+
+    def __init__(self, offsets, in_idx, out_idx, n_in: int, n_out: int):
+        self.offsets = offsets
+        self.sizes = [int(in_idx[k].numel()) for k in offsets]
+        self.gather_rows = torch.cat([in_idx[k] for k in offsets])
+        self.scatter_rows = torch.cat([out_idx[k] for k in offsets])
+        self.n_in, self.n_out = n_in, n_out
+        self._matrices: dict = {}
+
+    def to_out(self, dtype: torch.dtype) -> torch.Tensor:
+        """(n_out × P) CSR: sums each pair's product into its output row."""
+        if ("out", dtype) not in self._matrices:
+            self._matrices["out", dtype] = sum_matrix(self.scatter_rows, self.n_out, dtype=dtype)
+        return self._matrices["out", dtype]
+
+    def to_in(self, dtype: torch.dtype) -> torch.Tensor:
+        """(n_in × P) CSR: sums each pair's input gradient into its input row."""
+        if ("in", dtype) not in self._matrices:
+            self._matrices["in", dtype] = sum_matrix(self.gather_rows, self.n_in, dtype=dtype)
+        return self._matrices["in", dtype]
+
+    def per_offset_mm(self, rows: torch.Tensor, wk: torch.Tensor, transpose: bool = False) -> torch.Tensor:
+        """(P, C') with block k = ``rows_k @ W_k`` (``W_kᵀ`` with ``transpose``)."""
+        out = rows.new_empty((rows.shape[0], wk.shape[1] if transpose else wk.shape[2]))
+        start = 0
+        for k, n in zip(self.offsets, self.sizes):
+            torch.mm(rows[start:start + n], wk[k].T if transpose else wk[k], out=out[start:start + n])
+            start += n
+        return out
+
+
+class PairPlan:
+    """The pairs of one kernel map laid out for few, large operations: the non-centre offsets in
+    chunks of about ``PAIRS_PER_CHUNK`` pairs, each with its pairs' input and output rows and two CSR
+    sum matrices (pairs → output rows for the forward, pairs → input rows for the input gradient).
+    Built once per map and direction, then shared by every conv of that level."""
+
+    def __init__(self, in_idx, out_idx, n_in: int, n_out: int, centre: int):
+        self.n_in, self.n_out = n_in, n_out
+        self.chunks: list[_Chunk] = []
+        group, pairs = [], 0
+        for k, i in enumerate(in_idx):
+            if k == centre or not i.numel():
+                continue
+            group.append(k)
+            pairs += int(i.numel())
+            if pairs >= PAIRS_PER_CHUNK:
+                self.chunks.append(_Chunk(group, in_idx, out_idx, n_in, n_out))
+                group, pairs = [], 0
+        if group:
+            self.chunks.append(_Chunk(group, in_idx, out_idx, n_in, n_out))
+
+
+class _PlannedConv(torch.autograd.Function):
+    """``out[o] += in[i] @ W_k`` over the pairs (i, o) of every kernel offset k, plus the dense centre
+    term ``in @ W_c`` of a submanifold kernel (its pairs are the identity).
+
+    Training forward, per chunk of offsets: one gather of the pairs' input rows, one GEMM per offset, one
+    sparse-dense product that sums the products into their output rows (instead of an ``index_add_``
+    per offset: fewer, larger, row-parallel operations, deterministic at any thread count). Only the
+    input, the weights and the plan are kept for backward, which gathers again, so training memory
+    stays close to inference memory.
     """
 
     @staticmethod
-    def forward(ctx, feats, wk, n_out, centre, *pairs):
-        in_idx, out_idx = pairs[: len(pairs) // 2], pairs[len(pairs) // 2:]
-        out = feats @ wk[centre] if centre >= 0 else feats.new_zeros((n_out, wk.shape[2]))
-        for k, (i, o) in enumerate(zip(in_idx, out_idx)):
-            if k != centre and i.numel():
-                out.index_add_(0, o, feats.index_select(0, i) @ wk[k])
-        ctx.save_for_backward(feats, wk, *pairs)
-        ctx.centre = centre
+    def forward(ctx, feats, wk, plan: PairPlan, centre: int):
+        out = feats @ wk[centre] if centre >= 0 else feats.new_zeros((plan.n_out, wk.shape[2]))
+        for chunk in plan.chunks:
+            products = chunk.per_offset_mm(feats.index_select(0, chunk.gather_rows), wk)
+            out += chunk.to_out(feats.dtype) @ products
+        ctx.save_for_backward(feats, wk)
+        ctx.plan, ctx.centre = plan, centre
         return out
 
     @staticmethod
     def backward(ctx, grad_out):
-        feats, wk, *pairs = ctx.saved_tensors
-        in_idx, out_idx = pairs[: len(pairs) // 2], pairs[len(pairs) // 2:]
-        centre = ctx.centre
-        grad_feats = grad_w = None
+        feats, wk = ctx.saved_tensors
+        plan, centre = ctx.plan, ctx.centre
         need_x, need_w = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
+        grad_out = grad_out.contiguous()
+        grad_feats = grad_w = None
         if need_x:
             grad_feats = grad_out @ wk[centre].T if centre >= 0 else torch.zeros_like(feats)
         if need_w:
-            grad_w = torch.zeros_like(wk)
+            grad_w = torch.zeros(wk.shape, dtype=wk.dtype, device=wk.device)
             if centre >= 0:
                 grad_w[centre] = feats.T @ grad_out
-        for k, (i, o) in enumerate(zip(in_idx, out_idx)):
-            if k == centre or not i.numel():
-                continue
-            g = grad_out.index_select(0, o)
+        for chunk in plan.chunks:
+            g = grad_out.index_select(0, chunk.scatter_rows)
             if need_w:
-                grad_w[k] = feats.index_select(0, i).T @ g
+                x = feats.index_select(0, chunk.gather_rows)
+                start = 0
+                for k, n in zip(chunk.offsets, chunk.sizes):
+                    torch.mm(x[start:start + n].T, g[start:start + n], out=grad_w[k])
+                    start += n
             if need_x:
-                grad_feats.index_add_(0, i, g @ wk[k].T)
-        return (grad_feats, grad_w, None, None) + (None,) * len(pairs)
+                grad_feats += chunk.to_in(feats.dtype) @ chunk.per_offset_mm(g, wk, transpose=True)
+        return grad_feats, grad_w, None, None
 
 
-def gather_gemm_scatter(feats, wk, in_idx, out_idx, n_out: int, centre: int = -1) -> torch.Tensor:
-    return _GatherGemmScatter.apply(feats, wk, n_out, centre, *in_idx, *out_idx)
+def gather_gemm_scatter(feats, wk, in_idx, out_idx, n_out: int, centre: int = -1,
+                        plan: PairPlan | None = None) -> torch.Tensor:
+    """Sparse conv over explicit pairs; ``plan`` (from the same pairs) skips rebuilding the layout."""
+    if plan is None:
+        plan = PairPlan(in_idx, out_idx, feats.shape[0], n_out, centre)
+    if torch.is_grad_enabled() and (feats.requires_grad or wk.requires_grad):
+        return _PlannedConv.apply(feats, wk, plan, centre)
+    return _streamed_conv(feats, wk, plan, centre)
+
+
+def _streamed_conv(feats, wk, plan: PairPlan, centre: int) -> torch.Tensor:
+    """Inference: offset by offset (gather, GEMM, ``index_add_``), which keeps the working set in
+    cache and memory at one offset's rows; measured steadier and faster than the chunked products at
+    the leaderboard's 37k voxels (the products pay off in training, where backward reuses them)."""
+    out = feats @ wk[centre] if centre >= 0 else feats.new_zeros((plan.n_out, wk.shape[2]))
+    for chunk in plan.chunks:
+        start = 0
+        for k, n in zip(chunk.offsets, chunk.sizes):
+            rows = slice(start, start + n)
+            out.index_add_(0, chunk.scatter_rows[rows], feats.index_select(0, chunk.gather_rows[rows]) @ wk[k])
+            start += n
+    return out
+
+
+def _plan(x: SparseTensor, key: tuple, in_idx, out_idx, n_in: int, n_out: int, centre: int = -1) -> PairPlan:
+    key = ("plan",) + key
+    if key not in x.cache.maps:
+        x.cache.maps[key] = PairPlan(in_idx, out_idx, n_in, n_out, centre)
+    return x.cache.maps[key]
 
 
 def _per_offset(weight: torch.Tensor) -> torch.Tensor:
@@ -82,7 +174,9 @@ class TorchBackend:
             x.cache.pair_log.append((feats.shape[0], w.shape[-1], w.shape[0]))
         else:
             m = subm_map(x, ks)
-            out = gather_gemm_scatter(feats, _per_offset(w), m.in_idx, m.out_idx, feats.shape[0], m.center)
+            n = feats.shape[0]
+            plan = _plan(x, ("subm", x.level, tuple(ks)), m.in_idx, m.out_idx, n, n, m.center)
+            out = gather_gemm_scatter(feats, _per_offset(w), m.in_idx, m.out_idx, n, m.center, plan)
             x.cache.pair_log.append((m.num_pairs(), w.shape[-1], w.shape[0]))
         if module.bias is not None:
             out = out + module.bias
@@ -91,7 +185,9 @@ class TorchBackend:
     def strided_conv(self, module, x: SparseTensor) -> SparseTensor:
         w = module.weight
         m = down_map(x, module.kernel_size, module.stride)
-        out = gather_gemm_scatter(x.features, _per_offset(w), m.in_idx, m.out_idx, m.out_coords.shape[0])
+        n_in, n_out = x.features.shape[0], m.out_coords.shape[0]
+        plan = _plan(x, ("down", x.level, tuple(module.kernel_size)), m.in_idx, m.out_idx, n_in, n_out)
+        out = gather_gemm_scatter(x.features, _per_offset(w), m.in_idx, m.out_idx, n_out, plan=plan)
         x.cache.pair_log.append((m.num_pairs(), w.shape[-1], w.shape[0]))
         if module.bias is not None:
             out = out + module.bias
@@ -102,7 +198,9 @@ class TorchBackend:
         w = module.weight
         m = inverse_map(x, module.kernel_size)
         # Reversed pairs: coarse rows feed the fine rows they came from.
-        out = gather_gemm_scatter(x.features, _per_offset(w), m.out_idx, m.in_idx, m.in_coords.shape[0])
+        n_in, n_out = x.features.shape[0], m.in_coords.shape[0]
+        plan = _plan(x, ("up", x.level, tuple(module.kernel_size)), m.out_idx, m.in_idx, n_in, n_out)
+        out = gather_gemm_scatter(x.features, _per_offset(w), m.out_idx, m.in_idx, n_out, plan=plan)
         x.cache.pair_log.append((m.num_pairs(), w.shape[-1], w.shape[0]))
         if module.bias is not None:
             out = out + module.bias
