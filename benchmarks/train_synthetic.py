@@ -91,24 +91,23 @@ def _variant_config(name: str, out: Path, seed: int, extra: list[str] | None = N
                                         "train.max_epochs=1000", *(extra or [])])
 
 
-def calibrate(out: Path, seed: int) -> dict:
-    """Runs in a child process: median seconds per training step of each variant (1 warm-up + 6 steps)."""
+def calibrate(name: str, out: Path, seed: int) -> dict:
+    """Runs in a child process of its own (as its training will): median seconds per training step of
+    one variant, 3 warm-up + 12 steps. Timing all variants in one process was measured to overstate
+    the later ones (2 frames: 0.35 s calibrated, 0.24 s in training), which cut everyone's steps."""
     import lightning as L
 
     from deltaflow.data.dataset import SceneFlowDataset, collate
     from deltaflow.train.module import SceneFlowModule
 
-    res = {}
-    for name in VARIANTS:
-        cfg = _variant_config(name, out, seed)
-        L.seed_everything(seed, verbose=False)
-        probe = SceneFlowModule(cfg.to_dict())
-        ds = SceneFlowDataset(out / "h5" / "train", cfg.model_config_obj().num_frames)
-        # Random batches: the first frames of a log repeat their history and run faster than the rest.
-        loader = torch.utils.data.DataLoader(ds, batch_size=cfg.data.batch_size, shuffle=True,
-                                             generator=torch.Generator().manual_seed(seed), collate_fn=collate)
-        res[name] = float(np.median(_time_steps(probe, loader, 7)[1:]))
-    return res
+    cfg = _variant_config(name, out, seed)
+    L.seed_everything(seed, verbose=False)
+    probe = SceneFlowModule(cfg.to_dict())
+    ds = SceneFlowDataset(out / "h5" / "train", cfg.model_config_obj().num_frames)
+    # Random batches: the first frames of a log repeat their history and run faster than the rest.
+    loader = torch.utils.data.DataLoader(ds, batch_size=cfg.data.batch_size, shuffle=True,
+                                         generator=torch.Generator().manual_seed(seed), collate_fn=collate)
+    return {"variant": name, "step_s": float(np.median(_time_steps(probe, loader, 15)[3:]))}
 
 
 def train_variant(name: str, out: Path, steps: int, seconds_cap: float, seed: int) -> dict:
@@ -195,7 +194,7 @@ def child(args) -> int:
     if args.child_train:
         res = train_variant(args.child_train, out, args.child_steps, args.child_seconds, args.seed)
     elif args.child_calibrate:
-        res = calibrate(out, args.seed)
+        res = calibrate(args.child_calibrate, out, args.seed)
     else:
         res = profile_preset(args.child_profile, out, args.profile_steps)
     print("CHILD_RESULT " + json.dumps(res), flush=True)
@@ -242,7 +241,7 @@ def main() -> int:
     ap.add_argument("--child-seconds", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--child-profile", help=argparse.SUPPRESS)
     ap.add_argument("--child-steps", type=int, default=0, help=argparse.SUPPRESS)
-    ap.add_argument("--child-calibrate", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--child-calibrate", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child_train or args.child_profile or args.child_calibrate:
         return child(args)
@@ -259,9 +258,12 @@ def main() -> int:
 
     # Every variant trains the same number of steps (a fair comparison of frames and losses); the
     # count is set from measured step times so that all three fit in the budget.
-    step_s = run_child(["--child-calibrate"], args, timeout=900)
-    if not step_s:
-        raise RuntimeError("calibration failed")
+    step_s = {}
+    for name in VARIANTS:
+        res = run_child(["--child-calibrate", name], args, timeout=900)
+        if not res:
+            raise RuntimeError(f"calibration of {name} failed")
+        step_s[name] = res["step_s"]
     steps = args.steps or max(10, int(args.minutes * 60.0 * 0.85 / sum(step_s.values())))
     print(f"[calibrate] s/step {json.dumps({k: round(v, 2) for k, v in step_s.items()})} → {steps} steps each",
           flush=True)
