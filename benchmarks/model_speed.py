@@ -121,7 +121,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="deltaflow-av2-leaderboard")
     ap.add_argument("--frames", type=int, nargs="+", default=[2, 5, 10, 15])
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--_one", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if not FIXTURE.exists():

@@ -66,7 +66,8 @@ class PointFeatureNet(nn.Module):
                               device=points.device)
         centre = vox.voxel_coords[:, 1:4].to(points.dtype) * vs + offset
         per_voxel = torch.addmm(shift, mean, -a_mean).addmm_(centre, a_centre, alpha=-1.0)
-        point_feats = torch.addmm(per_voxel.index_select(0, vox.point_to_voxel), points,
-                                  a_point + a_mean + a_centre).relu_()
+        # matmul + add_ rather than addmm: addmm with an inner dimension of 3 is ~2× slower on CPU.
+        point_feats = torch.matmul(points, a_point + a_mean + a_centre)
+        point_feats.add_(per_voxel.index_select(0, vox.point_to_voxel)).relu_()
         voxel_feats = vox.segments.mean(point_feats)
         return point_feats, voxel_feats
