@@ -43,3 +43,15 @@ def reference_frame(av2_sample):
 @pytest.fixture(scope="session")
 def fixtures_dir() -> Path:
     return _require(FIXTURES)
+
+
+@pytest.fixture
+def simulated_training_data(tmp_path) -> Path:
+    """One tiny simulated log (5 sweeps, seed 3), preprocessed: returns the data root whose ``train``
+    split holds it, for end-to-end ``deltaflow train`` tests."""
+    from deltaflow.data.preprocess import preprocess_av2
+    from deltaflow.sim import simulate_dataset
+
+    simulate_dataset(tmp_path / "raw", num_logs=1, num_frames=5, seed=3, preset="tiny", progress=False)
+    assert preprocess_av2(tmp_path / "raw", tmp_path / "data" / "train", progress=False).ok
+    return tmp_path / "data"

@@ -8,6 +8,8 @@ predicts the residual flow. Ground points, points outside the grid and non-finit
 """
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import torch
 from torch import nn
 
@@ -20,7 +22,7 @@ from deltaflow.models.registry import register
 from deltaflow.ops.delta import sparse_delta
 from deltaflow.ops.point_features import PointFeatureNet
 from deltaflow.ops.sparse_tensor import SparseTensor
-from deltaflow.ops.voxelize import coords_from_keys, lookup_keys, voxelize
+from deltaflow.ops.voxelize import coords_from_keys, features_at_points, voxelize
 
 
 def transform_by_sample(points: torch.Tensor, offsets: torch.Tensor, T: torch.Tensor,
@@ -69,6 +71,13 @@ class PointVoxelEncoder(nn.Module):
                                                            self.voxel_size, self.point_cloud_range[:3])
         return vox, kept_rows, point_feats, voxel_feats
 
+    def encode_frames(self, moved: list[torch.Tensor], frames: Frames) -> Iterator[tuple]:
+        """``forward`` of each frame (oldest → newest) of ``frames``, whose points ``moved`` are already
+        in the ego frame of P_t; each frame's ground mask, if any, excludes its points. A generator, so
+        a caller keeps only what it needs of each frame (not every frame's point features)."""
+        for f, pts in enumerate(moved):
+            yield self(pts, frames.batch_index(f), None if frames.ground_mask is None else frames.ground_mask[f])
+
 
 class DeltaFlow(SceneFlowModel):
     def __init__(self, config: DeltaFlowConfig | None = None):
@@ -88,14 +97,11 @@ class DeltaFlow(SceneFlowModel):
         B = frames.batch_size
         grid = c.grid_size
         keys, vfeats = [], []
-        pc0 = None
-        for f in range(c.num_frames):
-            exclude = None if frames.ground_mask is None else frames.ground_mask[f]
-            vox, rows, pfeat, vfeat = self.pc2voxel(moved[f], frames.batch_index(f), exclude)
+        for f, (vox, rows, pfeat, vfeat) in enumerate(self.pc2voxel.encode_frames(moved, frames)):
             keys.append(vox.voxel_keys)
             vfeats.append(vfeat)
             if f == c.num_frames - 2:
-                pc0 = (vox, rows, pfeat)
+                vox0, rows0, pfeat0 = vox, rows, pfeat
         union_keys, delta_feats = sparse_delta(keys, vfeats, c.decay_factor)
 
         pts0 = frames.points[-2]
@@ -103,16 +109,11 @@ class DeltaFlow(SceneFlowModel):
         residual = torch.zeros_like(flow_ego)
         in_range = torch.zeros(len(pts0), dtype=torch.bool, device=pts0.device)
         extras: dict[str, torch.Tensor] = {}
-        vox0, rows0, pfeat0 = pc0
         if union_keys.numel() and rows0.numel():
             x = SparseTensor(delta_feats, coords_from_keys(union_keys, grid), grid, B)
             y = self.backbone(x)
             out_keys = y.keys
-            sorted_keys, order = torch.sort(out_keys)
-            pos, found = lookup_keys(sorted_keys, vox0.voxel_keys)  # per voxel, then per point
-            if not bool(found.all()):  # pragma: no cover - the union contains every frame's voxels
-                raise RuntimeError("internal error: a P_t-1 voxel is missing from the backbone output")
-            v2p = y.features.index_select(0, order[pos].index_select(0, vox0.point_to_voxel))
+            v2p = features_at_points(out_keys, y.features, vox0)  # the union holds every frame's voxels
             residual = residual.index_put((rows0,), self.flowdecoder(v2p, pfeat0))
             in_range[rows0] = True
             extras = {"delta_keys": union_keys, "delta_features": delta_feats, "point_features": pfeat0,

@@ -24,7 +24,7 @@ from deltaflow.models.deltaflow import PointVoxelEncoder, frames_in_latest_ego, 
 from deltaflow.models.flow4d_blocks import Network4D
 from deltaflow.models.registry import register
 from deltaflow.ops.sparse_tensor import SparseTensor
-from deltaflow.ops.voxelize import linear_keys, lookup_keys
+from deltaflow.ops.voxelize import features_at_points, linear_keys
 
 # x, y are pooled 4 times and z 3 times (the last pooling is (2, 2, 1, 1)).
 XY_DOWNSAMPLE, Z_DOWNSAMPLE = 16, 8
@@ -89,9 +89,8 @@ class Flow4D(SceneFlowModel):
             raise ValueError(f"batch has {frames.num_frames} frames, model expects num_frames={F}")
         moved, rel = frames_in_latest_ego(frames)
         coords, feats = [], []
-        for f in range(F):  # f is the time index: 0 = oldest … F − 1 = P_t
-            exclude = None if frames.ground_mask is None else frames.ground_mask[f]
-            vox, rows, pfeat, vfeat = self.embedder_4D(moved[f], frames.batch_index(f), exclude)
+        for f, (vox, rows, pfeat, vfeat) in enumerate(self.embedder_4D.encode_frames(moved, frames)):
+            # f is the time index: 0 = oldest … F − 1 = P_t
             t = torch.full((vox.num_voxels, 1), f, dtype=torch.int64, device=vfeat.device)
             coords.append(torch.cat([vox.voxel_coords, t], dim=1))
             feats.append(vfeat)
@@ -110,11 +109,7 @@ class Flow4D(SceneFlowModel):
             y = self.network_4D(x)
             # The 3D slice of P_{t−1} (reference ``Seperate_to_3D``); rows matched by voxel key, not position.
             slice_rows = torch.nonzero(y.coords[:, -1] == F - 2).squeeze(1)
-            slice_keys, order = torch.sort(linear_keys(y.coords[slice_rows, :-1], grid))
-            pos, found = lookup_keys(slice_keys, vox0.voxel_keys[vox0.point_to_voxel])
-            if not bool(found.all()):  # pragma: no cover - the output keeps every input site
-                raise RuntimeError("internal error: a P_t-1 voxel is missing from the 4D backbone output")
-            v2p = y.features[slice_rows[order[pos]]]
+            v2p = features_at_points(linear_keys(y.coords[slice_rows, :-1], grid), y.features[slice_rows], vox0)
             residual = residual.index_put((rows0,), self.pointhead_3D(v2p, pfeat0))
             in_range[rows0] = True
             extras.update({"point_features": pfeat0, "backbone_coords": y.coords, "backbone_features": y.features,

@@ -43,4 +43,4 @@ def sparse_delta_rows(keys: torch.Tensor, feats: torch.Tensor, frame: torch.Tens
     """The same over concatenated rows: ``frame[i]`` (0 = oldest) says which frame row i belongs to."""
     coefs = torch.tensor(delta_coefficients(num_frames, decay), dtype=feats.dtype, device=feats.device)
     groups = group_keys(keys)
-    return groups.unique, Segments.from_groups(groups).sum(feats, weights=coefs[frame])
+    return groups.unique, Segments(groups).sum(feats, weights=coefs[frame])

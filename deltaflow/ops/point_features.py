@@ -18,15 +18,20 @@ from torch import nn
 from deltaflow.ops.voxelize import VoxelAssignment
 
 
+def voxel_centres(vox: VoxelAssignment, voxel_size, range_min, dtype: torch.dtype) -> torch.Tensor:
+    """(V, 3) centre of each voxel as the reference computes it: c·v + (v/2 + min), the offset folded
+    in double, then cast to ``dtype``."""
+    dev = vox.voxel_coords.device
+    vs = torch.tensor(voxel_size, dtype=dtype, device=dev)
+    offset = torch.tensor([v / 2 + m for v, m in zip(voxel_size, range_min)], dtype=dtype, device=dev)
+    return vox.voxel_coords[:, 1:4].to(dtype) * vs + offset
+
+
 def decorate_points(points: torch.Tensor, vox: VoxelAssignment, voxel_size, range_min) -> torch.Tensor:
     """(K, 9) decoration of the kept points (points already filtered by ``vox.kept``)."""
     mean = vox.segments.mean(points)
     f_cluster = points - mean[vox.point_to_voxel]
-    vs = torch.tensor(voxel_size, dtype=points.dtype, device=points.device)
-    # Centre as the reference computes it: c·v + (v/2 + min), offset folded in double then cast.
-    offset = torch.tensor([v / 2 + m for v, m in zip(voxel_size, range_min)], dtype=points.dtype,
-                          device=points.device)
-    centre = vox.point_coords[:, 1:4].to(points.dtype) * vs + offset
+    centre = voxel_centres(vox, voxel_size, range_min, points.dtype)[vox.point_to_voxel]
     return torch.cat([points, f_cluster, points - centre], dim=1)
 
 
@@ -61,10 +66,7 @@ class PointFeatureNet(nn.Module):
         a, shift = self.folded_weights()
         a_point, a_mean, a_centre = a[0:3], a[3:6], a[6:9]
         mean = vox.segments.mean(points)
-        vs = torch.tensor(voxel_size, dtype=points.dtype, device=points.device)
-        offset = torch.tensor([v / 2 + m for v, m in zip(voxel_size, range_min)], dtype=points.dtype,
-                              device=points.device)
-        centre = vox.voxel_coords[:, 1:4].to(points.dtype) * vs + offset
+        centre = voxel_centres(vox, voxel_size, range_min, points.dtype)
         per_voxel = torch.addmm(shift, mean, -a_mean).addmm_(centre, a_centre, alpha=-1.0)
         # matmul + add_ rather than addmm: addmm with an inner dimension of 3 is ~2× slower on CPU.
         point_feats = torch.matmul(points, a_point + a_mean + a_centre)

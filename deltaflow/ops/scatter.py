@@ -13,16 +13,6 @@ def scatter_sum(values: torch.Tensor, index: torch.Tensor, num_segments: int) ->
     return out.index_add_(0, index, values)
 
 
-def scatter_mean(values: torch.Tensor, index: torch.Tensor, num_segments: int,
-                 counts: torch.Tensor | None = None) -> torch.Tensor:
-    """Mean of ``values`` rows per segment; ``counts`` (rows per segment) may be passed when known."""
-    total = scatter_sum(values, index, num_segments)
-    if counts is None:
-        counts = torch.bincount(index, minlength=num_segments)
-    denom = counts.clamp(min=1).to(values.dtype)
-    return total / denom.view(-1, *([1] * (values.dim() - 1)))
-
-
 def sum_matrix(rows: torch.Tensor | None, num_rows: int, order: torch.Tensor | None = None,
                counts: torch.Tensor | None = None, values: torch.Tensor | None = None,
                dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -53,17 +43,20 @@ class Segments:
 
     def __init__(self, groups: KeyGroups):
         self.groups = groups
-        self.counts, self.order = groups.counts, groups.order
         self._ones: dict[torch.dtype, torch.Tensor] = {}
-
-    @classmethod
-    def from_groups(cls, groups: KeyGroups) -> "Segments":
-        return cls(groups)
 
     @property
     def index(self) -> torch.Tensor:
         """(N,) segment of each row."""
         return self.groups.inverse
+
+    @property
+    def counts(self) -> torch.Tensor:
+        return self.groups.counts
+
+    @property
+    def order(self) -> torch.Tensor:
+        return self.groups.order
 
     @property
     def num_segments(self) -> int:

@@ -89,22 +89,17 @@ def voxelize(
     """Assign (N, 3) points of a concatenated batch to voxels."""
     c, kept = point_voxel_coords(points[:, :3], voxel_size, point_cloud_range[:3], grid_size)
     kept_rows = torch.nonzero(kept).squeeze(1)
-    ci = c.index_select(0, kept_rows).to(torch.int64)
-    b = batch_index.index_select(0, kept_rows).to(torch.int64)
-    keys = b
-    for d, size in enumerate(grid_size):
-        keys = keys * int(size) + ci[:, d]
-    groups = group_keys(keys)
-    first = groups.first
-    voxel_coords = torch.cat([b.index_select(0, first)[:, None], ci.index_select(0, first)], dim=1)
+    pc = torch.cat([batch_index.index_select(0, kept_rows)[:, None].to(torch.int64),
+                    c.index_select(0, kept_rows).to(torch.int64)], dim=1)
+    groups = group_keys(linear_keys(pc, grid_size))
     return VoxelAssignment(
         kept=kept,
         kept_rows=kept_rows,
         point_to_voxel=groups.inverse,
-        voxel_coords=voxel_coords,
+        voxel_coords=pc.index_select(0, groups.first),
         voxel_keys=groups.unique,
         num_points=groups.counts,
-        segments=Segments.from_groups(groups),
+        segments=Segments(groups),
     )
 
 
@@ -116,3 +111,13 @@ def lookup_keys(sorted_keys: torch.Tensor, query: torch.Tensor) -> tuple[torch.T
     pos_c = pos.clamp(max=sorted_keys.numel() - 1)
     found = sorted_keys[pos_c] == query
     return pos_c, found
+
+
+def features_at_points(keys: torch.Tensor, features: torch.Tensor, vox: VoxelAssignment) -> torch.Tensor:
+    """(K, C) the row of ``features`` (one per sparse site, identified by ``keys`` in any order) of the
+    voxel of each kept point of ``vox``: looked up once per voxel, then gathered per point."""
+    sorted_keys, order = torch.sort(keys)
+    pos, found = lookup_keys(sorted_keys, vox.voxel_keys)
+    if not bool(found.all()):  # pragma: no cover - callers pass outputs that keep every input site
+        raise RuntimeError("internal error: a voxel of the frame is missing from the sparse output")
+    return features.index_select(0, order[pos].index_select(0, vox.point_to_voxel))

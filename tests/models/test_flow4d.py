@@ -336,16 +336,12 @@ def test_4d_backbone_same_as_spconv_single_thread():
 
 
 @pytest.mark.slow
-def test_train_and_eval_commands_on_simulated_logs(tmp_path, capsys):
+def test_train_and_eval_commands_on_simulated_logs(tmp_path, capsys, simulated_training_data):
     """``deltaflow train --preset flow4d-local`` (small grid) then ``deltaflow eval --model`` its checkpoint."""
     from deltaflow.cli.main import main
-    from deltaflow.data.preprocess import preprocess_av2
-    from deltaflow.sim import simulate_dataset
 
-    simulate_dataset(tmp_path / "raw", num_logs=1, num_frames=5, seed=3, preset="tiny", progress=False)
-    assert preprocess_av2(tmp_path / "raw", tmp_path / "data" / "train", progress=False).ok
     rc = main([
-        "train", "--preset", "flow4d-local", "--data", str(tmp_path / "data"),
+        "train", "--preset", "flow4d-local", "--data", str(simulated_training_data),
         "model.num_frames=3", "model.model_size=4", "model.voxel_size=[0.4, 0.4, 0.4]",
         "model.point_cloud_range=[-38.4, -38.4, -3.2, 38.4, 38.4, 3.2]",
         "data.val=train", "data.val_index=flow", "data.num_workers=0", "data.batch_size=1", "train.max_epochs=1",
@@ -364,7 +360,7 @@ def test_train_and_eval_commands_on_simulated_logs(tmp_path, capsys):
     assert isinstance(model, Flow4D) and model.config.model_size == 4 and model.config.num_frames == 3
     load_state_strict(model, {k[6:]: v for k, v in raw["state_dict"].items() if k.startswith("model.")}, "last.ckpt")
     path = save_checkpoint(model, tmp_path / "flow4d.pt")
-    rc = main(["eval", str(tmp_path / "data" / "train"), "--model", str(path), "--device", "cpu", "--index", "flow",
+    rc = main(["eval", str(simulated_training_data / "train"), "--model", str(path), "--device", "cpu", "--index", "flow",
                "--no-bucket-table"])
     assert rc == 0
     assert "EPE" in capsys.readouterr().out

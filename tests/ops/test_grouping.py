@@ -41,7 +41,7 @@ def test_rejects_non_1d():
 
 
 def test_segments_sum_and_mean_by_hand():
-    seg = Segments.from_groups(group_keys(torch.tensor([5, 2, 5, 5])))
+    seg = Segments(group_keys(torch.tensor([5, 2, 5, 5])))
     v = torch.tensor([[1.0, 10.0], [2.0, 20.0], [3.0, 30.0], [5.0, 50.0]])
     with torch.no_grad():
         assert seg.sum(v).tolist() == [[2.0, 20.0], [9.0, 90.0]]
@@ -58,7 +58,7 @@ def test_segments_fast_path_equals_index_add(threads):
     try:
         gen = torch.Generator().manual_seed(1)
         keys = torch.randint(0, 3000, (50_000,), generator=gen)
-        seg = Segments.from_groups(group_keys(keys))
+        seg = Segments(group_keys(keys))
         v = torch.randn(50_000, 16, generator=gen)
         w = torch.rand(50_000, generator=gen)
         ref = scatter_sum(v * w[:, None], seg.index, seg.num_segments)

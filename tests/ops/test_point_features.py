@@ -1,7 +1,7 @@
 import torch
 
 from deltaflow.ops.point_features import PointFeatureNet, decorate_points
-from deltaflow.ops.scatter import scatter_mean
+from deltaflow.ops.scatter import scatter_sum
 from deltaflow.ops.voxelize import voxelize
 
 
@@ -28,7 +28,7 @@ def test_voxel_feature_is_mean_of_point_features():
     assert pf.shape == (50, 16) and (pf >= 0).all()
     for v in range(vox.num_voxels):
         assert torch.allclose(vf[v], pf[vox.point_to_voxel == v].mean(0), atol=1e-6)
-    assert torch.allclose(scatter_mean(pf, vox.point_to_voxel, vox.num_voxels), vf)
+    assert torch.allclose(scatter_sum(pf, vox.point_to_voxel, vox.num_voxels) / vox.num_points[:, None], vf)
 
 
 def test_folded_eval_encoder_equals_decorate_then_net():

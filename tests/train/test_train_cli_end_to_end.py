@@ -6,14 +6,9 @@ from deltaflow.cli.main import main
 
 
 @pytest.mark.slow
-def test_train_command_on_simulated_logs(tmp_path, capsys):
-    from deltaflow.data.preprocess import preprocess_av2
-    from deltaflow.sim import simulate_dataset
-
-    simulate_dataset(tmp_path / "raw", num_logs=1, num_frames=5, seed=3, preset="tiny", progress=False)
-    assert preprocess_av2(tmp_path / "raw", tmp_path / "data" / "train", progress=False).ok
+def test_train_command_on_simulated_logs(tmp_path, capsys, simulated_training_data):
     rc = main([
-        "train", "--preset", "deltaflow-cpu-small", "--data", str(tmp_path / "data"),
+        "train", "--preset", "deltaflow-cpu-small", "--data", str(simulated_training_data),
         "model.num_frames=2", "data.val=train", "data.val_index=flow", "data.num_workers=1", "data.batch_size=1",
         "train.max_epochs=1", f"train.output_dir={tmp_path / 'runs'}", "train.run_name=e2e", "train.progress_bar=false",
     ])
@@ -24,7 +19,7 @@ def test_train_command_on_simulated_logs(tmp_path, capsys):
     last = torch.load(ckpt_dir / "last.ckpt", weights_only=False)
     from deltaflow.data.dataset import SceneFlowDataset
 
-    assert last["global_step"] == len(SceneFlowDataset(tmp_path / "data" / "train", 2))  # one epoch, batch 1
+    assert last["global_step"] == len(SceneFlowDataset(simulated_training_data / "train", 2))  # one epoch, batch 1
     assert last["hyper_parameters"]["config"]["model"]["num_frames"] == 2
     assert any(k.startswith("model.") for k in last["state_dict"])
     # The trainer's checkpoint is what users load, predict with and evaluate.

@@ -62,8 +62,8 @@ class PairPlan:
     sum matrices (pairs → output rows for the forward, pairs → input rows for the input gradient).
     Built once per map and direction, then shared by every conv of that level."""
 
-    def __init__(self, in_idx, out_idx, n_in: int, n_out: int, centre: int):
-        self.n_in, self.n_out = n_in, n_out
+    def __init__(self, in_idx, out_idx, n_in: int, n_out: int, centre: int = -1):
+        self.n_in, self.n_out, self.centre = n_in, n_out, centre
         self.chunks: list[_Chunk] = []
         group, pairs = [], 0
         for k, i in enumerate(in_idx):
@@ -90,19 +90,21 @@ class _PlannedConv(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, feats, wk, plan: PairPlan, centre: int):
+    def forward(ctx, feats, wk, plan: PairPlan):
+        centre = plan.centre
         out = feats @ wk[centre] if centre >= 0 else feats.new_zeros((plan.n_out, wk.shape[2]))
         for chunk in plan.chunks:
             products = chunk.per_offset_mm(feats.index_select(0, chunk.gather_rows), wk)
             out += chunk.to_out(feats.dtype) @ products
         ctx.save_for_backward(feats, wk)
-        ctx.plan, ctx.centre = plan, centre
+        ctx.plan = plan
         return out
 
     @staticmethod
     def backward(ctx, grad_out):
         feats, wk = ctx.saved_tensors
-        plan, centre = ctx.plan, ctx.centre
+        plan = ctx.plan
+        centre = plan.centre
         need_x, need_w = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
         grad_out = grad_out.contiguous()
         grad_feats = grad_w = None
@@ -122,23 +124,26 @@ class _PlannedConv(torch.autograd.Function):
                     start += n
             if need_x:
                 grad_feats += chunk.to_in(feats.dtype) @ chunk.per_offset_mm(g, wk, transpose=True)
-        return grad_feats, grad_w, None, None
+        return grad_feats, grad_w, None
 
 
-def gather_gemm_scatter(feats, wk, in_idx, out_idx, n_out: int, centre: int = -1,
-                        plan: PairPlan | None = None) -> torch.Tensor:
-    """Sparse conv over explicit pairs; ``plan`` (from the same pairs) skips rebuilding the layout."""
-    if plan is None:
-        plan = PairPlan(in_idx, out_idx, feats.shape[0], n_out, centre)
+def gather_gemm_scatter(feats, wk, in_idx, out_idx, n_out: int, centre: int = -1) -> torch.Tensor:
+    """Sparse conv over explicit pairs (builds their plan; the backend reuses cached plans)."""
+    return planned_conv(feats, wk, PairPlan(in_idx, out_idx, feats.shape[0], n_out, centre))
+
+
+def planned_conv(feats, wk, plan: PairPlan) -> torch.Tensor:
+    """Chunked products with autograd when training, offset-by-offset streaming otherwise."""
     if torch.is_grad_enabled() and (feats.requires_grad or wk.requires_grad):
-        return _PlannedConv.apply(feats, wk, plan, centre)
-    return _streamed_conv(feats, wk, plan, centre)
+        return _PlannedConv.apply(feats, wk, plan)
+    return _streamed_conv(feats, wk, plan)
 
 
-def _streamed_conv(feats, wk, plan: PairPlan, centre: int) -> torch.Tensor:
+def _streamed_conv(feats, wk, plan: PairPlan) -> torch.Tensor:
     """Inference: offset by offset (gather, GEMM, ``index_add_``), which keeps the working set in
     cache and memory at one offset's rows; measured steadier and faster than the chunked products at
     the leaderboard's 37k voxels (the products pay off in training, where backward reuses them)."""
+    centre = plan.centre
     out = feats @ wk[centre] if centre >= 0 else feats.new_zeros((plan.n_out, wk.shape[2]))
     for chunk in plan.chunks:
         start = 0
@@ -176,7 +181,7 @@ class TorchBackend:
             m = subm_map(x, ks)
             n = feats.shape[0]
             plan = _plan(x, ("subm", x.level, tuple(ks)), m.in_idx, m.out_idx, n, n, m.center)
-            out = gather_gemm_scatter(feats, _per_offset(w), m.in_idx, m.out_idx, n, m.center, plan)
+            out = planned_conv(feats, _per_offset(w), plan)
             x.cache.pair_log.append((m.num_pairs(), w.shape[-1], w.shape[0]))
         if module.bias is not None:
             out = out + module.bias
@@ -187,7 +192,7 @@ class TorchBackend:
         m = down_map(x, module.kernel_size, module.stride)
         n_in, n_out = x.features.shape[0], m.out_coords.shape[0]
         plan = _plan(x, ("down", x.level, tuple(module.kernel_size)), m.in_idx, m.out_idx, n_in, n_out)
-        out = gather_gemm_scatter(x.features, _per_offset(w), m.in_idx, m.out_idx, n_out, plan=plan)
+        out = planned_conv(x.features, _per_offset(w), plan)
         x.cache.pair_log.append((m.num_pairs(), w.shape[-1], w.shape[0]))
         if module.bias is not None:
             out = out + module.bias
@@ -200,7 +205,7 @@ class TorchBackend:
         # Reversed pairs: coarse rows feed the fine rows they came from.
         n_in, n_out = x.features.shape[0], m.in_coords.shape[0]
         plan = _plan(x, ("up", x.level, tuple(module.kernel_size)), m.out_idx, m.in_idx, n_in, n_out)
-        out = gather_gemm_scatter(x.features, _per_offset(w), m.out_idx, m.in_idx, n_out, plan=plan)
+        out = planned_conv(x.features, _per_offset(w), plan)
         x.cache.pair_log.append((m.num_pairs(), w.shape[-1], w.shape[0]))
         if module.bias is not None:
             out = out + module.bias
