@@ -4,10 +4,12 @@ Input: the reference fixture's real Argoverse 2 pair (P_{t−1}, P_t) and its hi
 than 5 frames, further history frames are made the way the fixture made its own (P_{t−1} seen from
 earlier ego poses extrapolated backwards, 7 % dropout, 1 cm jitter; seeded).
 
-    python benchmarks/model_speed.py [--preset deltaflow-av2-leaderboard] [--frames 2 5 10 15] [--repeats 5]
+    python benchmarks/model_speed.py [--preset deltaflow-av2-leaderboard] [--frames 2 5 10 15] [--repeats 11]
 
-Each frame count runs in a fresh subprocess so that its peak memory is its own. Prints a table and,
-last, one JSON line.
+Peak memory: each frame count in a fresh subprocess, so that its peak is its own. Latency: all frame
+counts in one process, interleaved round by round (this machine's speed drifts by ±10 % over tens of
+seconds, which made ratios of runs made a minute apart swing by ±0.1); the runtime ratio is the
+median of the per-round ratios. Prints a table and, last, one JSON line.
 """
 from __future__ import annotations
 
@@ -74,7 +76,8 @@ def dense_matmul_gflops(n: int = 2048, repeats: int = 5) -> float:
     return 2 * n**3 / statistics.median(times) / 1e9
 
 
-def run_one(preset: str, num_frames: int, repeats: int) -> dict:
+def load_case(preset: str, num_frames: int):
+    """The preset's model (seeded, so every frame count has the same weights) and its batch."""
     import torch
 
     import deltaflow
@@ -83,72 +86,106 @@ def run_one(preset: str, num_frames: int, repeats: int) -> dict:
     torch.manual_seed(0)
     model = deltaflow.load(preset, device="cpu", num_frames=num_frames)
     frames, poses = make_frames(num_frames)
-    batch = frames_from_numpy(frames, poses, None, num_frames)
+    return model, frames_from_numpy(frames, poses, None, num_frames), int(sum(len(f) for f in frames))
+
+
+def memory_one(preset: str, num_frames: int) -> dict:
+    """Peak memory of one frame count, in a fresh process so that the peak is its own."""
+    import torch
+
+    model, batch, points = load_case(preset, num_frames)
     base_rss = rss_mb()
     with torch.no_grad():
         for _ in range(2):
             out = model(batch)
-        times = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            out = model(batch)
-            times.append(time.perf_counter() - t)
-        # Backbone alone on the same Δ tensor, for GFLOP/s.
-        from deltaflow.ops.sparse_tensor import SparseTensor
-        from deltaflow.ops.voxelize import coords_from_keys
-
-        grid = model.config.grid_size
-        bb_times = []
-        for _ in range(repeats):
-            x = SparseTensor(out.extras["delta_features"], coords_from_keys(out.extras["delta_keys"], grid), grid, 1)
-            t = time.perf_counter()
-            model.backbone(x)
-            bb_times.append(time.perf_counter() - t)
     return {
         "num_frames": num_frames,
-        "points": int(sum(len(f) for f in frames)),
+        "points": points,
         "delta_voxels": int(out.num_delta_voxels),
-        "latency_s": statistics.median(times),
-        "backbone_s": statistics.median(bb_times),
         "backbone_gflop": backbone_gflops(out.extras["conv_pairs"]),
         "peak_forward_mb": peak_rss_mb() - base_rss,
         "peak_process_mb": peak_rss_mb(),
-        "threads": torch.get_num_threads(),
     }
+
+
+def time_all(preset: str, frame_counts: list[int], rounds: int) -> dict:
+    """Forward and backbone-alone latency of every frame count, interleaved: each round runs every
+    frame count once (in rotated order), so a slow spell of the machine hits all of them alike and the
+    ratio of a round compares runs made seconds apart."""
+    import torch
+
+    from deltaflow.ops.sparse_tensor import SparseTensor
+    from deltaflow.ops.voxelize import coords_from_keys
+
+    cases = {n: load_case(preset, n) for n in frame_counts}
+    forward = {n: [] for n in frame_counts}
+    backbone = {n: [] for n in frame_counts}
+    with torch.no_grad():
+        outs = {}
+        for _ in range(2):  # warm-up
+            for n, (model, batch, _) in cases.items():
+                outs[n] = model(batch)
+        for r in range(rounds):
+            order = frame_counts[r % len(frame_counts):] + frame_counts[: r % len(frame_counts)]
+            for n in order:
+                model, batch, _ = cases[n]
+                t = time.perf_counter()
+                model(batch)
+                forward[n].append(time.perf_counter() - t)
+                grid = model.config.grid_size
+                x = SparseTensor(outs[n].extras["delta_features"], coords_from_keys(outs[n].extras["delta_keys"], grid),
+                                 grid, 1)
+                t = time.perf_counter()
+                model.backbone(x)
+                backbone[n].append(time.perf_counter() - t)
+    return {"forward": forward, "backbone": backbone, "threads": torch.get_num_threads()}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="deltaflow-av2-leaderboard")
     ap.add_argument("--frames", type=int, nargs="+", default=[2, 5, 10, 15])
-    ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--_one", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--repeats", type=int, default=11, help="interleaved rounds (each runs every frame count once)")
+    ap.add_argument("--_memory", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if not FIXTURE.exists():
         sys.exit(f"{FIXTURE} not found: this benchmark needs ../shared beside the repository")
-    if args._one:
-        print(json.dumps(run_one(args.preset, args._one, args.repeats)))
+    if args._memory:
+        print(json.dumps(memory_one(args.preset, args._memory)))
         return
+    if 2 not in args.frames:
+        args.frames = [2] + args.frames
     rows = []
     for n in args.frames:
-        res = subprocess.run([sys.executable, __file__, "--preset", args.preset, "--repeats", str(args.repeats),
-                              "--_one", str(n)], capture_output=True, text=True, check=True)
+        res = subprocess.run([sys.executable, __file__, "--preset", args.preset, "--_memory", str(n)],
+                             capture_output=True, text=True, check=True)
         rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
+    timing = time_all(args.preset, args.frames, args.repeats)
     roof = dense_matmul_gflops()
-    base = rows[0]
-    print(f"preset {args.preset}, {rows[0]['threads']} threads, median of {args.repeats} after 2 warm-up runs")
-    print(f"{'frames':>6} {'points':>9} {'Δ voxels':>9} {'latency s':>10} {'peak MB':>8} {'t/t2':>6} "
+    t2 = timing["forward"][2]
+    print(f"preset {args.preset}, {timing['threads']} threads, {args.repeats} interleaved rounds after 2 warm-up "
+          f"rounds; latency = median over rounds, t/t2 = median of the rounds' ratios (min–max)")
+    print(f"{'frames':>6} {'points':>9} {'Δ voxels':>9} {'latency s':>10} {'peak MB':>8} {'t/t2':>6} {'min–max':>10} "
           f"{'vox/vox2':>8} {'target':>7} {'backbone s':>10} {'GFLOP/s':>8}")
+    base = next(r for r in rows if r["num_frames"] == 2)
     for r in rows:
-        r["runtime_ratio"] = r["latency_s"] / base["latency_s"]
+        n = r["num_frames"]
+        ratios = [a / b for a, b in zip(timing["forward"][n], t2)]
+        r["latency_s"] = statistics.median(timing["forward"][n])
+        r["backbone_s"] = statistics.median(timing["backbone"][n])
+        r["threads"] = timing["threads"]
+        r["runtime_ratio"] = statistics.median(ratios)
+        r["runtime_ratio_range"] = [min(ratios), max(ratios)]
         r["voxel_ratio"] = r["delta_voxels"] / base["delta_voxels"]
-        r["meets_scaling_target"] = r["runtime_ratio"] <= 1.15 * r["voxel_ratio"]
+        r["ratio_target"] = 1.15 * r["voxel_ratio"]
+        r["meets_scaling_target"] = r["runtime_ratio"] <= r["ratio_target"]
         r["backbone_gflops_per_s"] = r["backbone_gflop"] / r["backbone_s"]
-        print(f"{r['num_frames']:>6} {r['points']:>9} {r['delta_voxels']:>9} {r['latency_s']:>10.3f} "
-              f"{r['peak_forward_mb']:>8.0f} {r['runtime_ratio']:>6.2f} {r['voxel_ratio']:>8.2f} "
+        print(f"{n:>6} {r['points']:>9} {r['delta_voxels']:>9} {r['latency_s']:>10.3f} "
+              f"{r['peak_forward_mb']:>8.0f} {r['runtime_ratio']:>6.2f} "
+              f"{min(ratios):>4.2f}–{max(ratios):<4.2f} {r['voxel_ratio']:>9.2f} "
               f"{'ok' if r['meets_scaling_target'] else 'MISS':>7} {r['backbone_s']:>10.3f} "
               f"{r['backbone_gflops_per_s']:>8.1f}")
-    print(f"dense float32 matmul roof on this machine: {roof:.1f} GFLOP/s")
+    print(f"target: t/t2 ≤ 1.15 × vox/vox2; dense float32 matmul roof on this machine: {roof:.1f} GFLOP/s")
     five = next((r for r in rows if r["num_frames"] == 5), None)
     if five:
         print(f"5 frames: {five['latency_s']:.3f} s (target ≤ 0.6 s), peak forward memory "

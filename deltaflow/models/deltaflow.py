@@ -42,11 +42,13 @@ def transform_by_sample(points: torch.Tensor, offsets: torch.Tensor, T: torch.Te
 
 def frames_in_latest_ego(frames: Frames) -> tuple[list[torch.Tensor], torch.Tensor]:
     """Every frame's points in the ego frame of P_t (float32 out, float64 arithmetic) and, per sample,
-    ``ego_t_SE3_ego_f`` (B, F, 4, 4) float64."""
+    ``ego_t_SE3_ego_f`` (B, F, 4, 4) float64. P_t itself is used as given (as the reference does), not
+    moved by inv(pose_t)·pose_t, which is the identity only up to rounding."""
     poses = frames.poses.to(torch.float64)
     rel = torch.linalg.inv(poses[:, -1])[:, None] @ poses    # (B, F, 4, 4): direct, not chained
-    moved = [transform_by_sample(pts, frames.offsets[f], rel[:, f]) for f, pts in enumerate(frames.points)]
-    return moved, rel
+    rel[:, -1] = torch.eye(4, dtype=torch.float64, device=rel.device)
+    moved = [transform_by_sample(pts, frames.offsets[f], rel[:, f]) for f, pts in enumerate(frames.points[:-1])]
+    return moved + [frames.points[-1].to(torch.float32)], rel
 
 
 class PointVoxelEncoder(nn.Module):
@@ -59,7 +61,8 @@ class PointVoxelEncoder(nn.Module):
         self.grid_size = config.grid_size
         self.feature_net = PointFeatureNet(config.point_feature_dim)
 
-    def forward(self, points: torch.Tensor, batch_index: torch.Tensor, exclude: torch.Tensor | None):
+    def forward(self, points: torch.Tensor, batch_index: torch.Tensor, exclude: torch.Tensor | None,
+                folded: tuple[torch.Tensor, torch.Tensor] | None = None):
         if exclude is not None and bool(exclude.any()):
             idx = torch.nonzero(~exclude).squeeze(1)
             points, batch_index = points.index_select(0, idx), batch_index.index_select(0, idx)
@@ -68,15 +71,17 @@ class PointVoxelEncoder(nn.Module):
         vox = voxelize(points, batch_index, self.voxel_size, self.point_cloud_range, self.grid_size)
         kept_rows = vox.kept_rows if idx is None else idx[vox.kept_rows]
         point_feats, voxel_feats = self.feature_net.encode(points.index_select(0, vox.kept_rows), vox,
-                                                           self.voxel_size, self.point_cloud_range[:3])
+                                                           self.voxel_size, self.point_cloud_range[:3], folded)
         return vox, kept_rows, point_feats, voxel_feats
 
     def encode_frames(self, moved: list[torch.Tensor], frames: Frames) -> Iterator[tuple]:
         """``forward`` of each frame (oldest → newest) of ``frames``, whose points ``moved`` are already
         in the ego frame of P_t; each frame's ground mask, if any, excludes its points. A generator, so
         a caller keeps only what it needs of each frame (not every frame's point features)."""
+        folded = None if self.training else self.feature_net.folded_encoder()  # once, not per frame
         for f, pts in enumerate(moved):
-            yield self(pts, frames.batch_index(f), None if frames.ground_mask is None else frames.ground_mask[f])
+            exclude = None if frames.ground_mask is None else frames.ground_mask[f]
+            yield self(pts, frames.batch_index(f), exclude, folded)
 
 
 class DeltaFlow(SceneFlowModel):
@@ -116,7 +121,8 @@ class DeltaFlow(SceneFlowModel):
             v2p = features_at_points(out_keys, y.features, vox0)  # the union holds every frame's voxels
             residual = residual.index_put((rows0,), self.flowdecoder(v2p, pfeat0))
             in_range[rows0] = True
-            extras = {"delta_keys": union_keys, "delta_features": delta_feats, "point_features": pfeat0,
+            extras = {"delta_keys": union_keys, "delta_features": delta_feats,
+                      "point_features": pfeat0, "point_rows": rows0,  # features of P_{t−1}'s rows, voxel by voxel
                       "backbone_keys": out_keys, "backbone_features": y.features,
                       # (pairs, C_in, C_out) of every backbone conv, for FLOP accounting
                       "conv_pairs": torch.tensor(x.cache.pair_log, dtype=torch.int64)}

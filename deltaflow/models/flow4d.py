@@ -112,7 +112,8 @@ class Flow4D(SceneFlowModel):
             v2p = features_at_points(linear_keys(y.coords[slice_rows, :-1], grid), y.features[slice_rows], vox0)
             residual = residual.index_put((rows0,), self.pointhead_3D(v2p, pfeat0))
             in_range[rows0] = True
-            extras.update({"point_features": pfeat0, "backbone_coords": y.coords, "backbone_features": y.features,
+            extras.update({"point_features": pfeat0, "point_rows": rows0,
+                           "backbone_coords": y.coords, "backbone_features": y.features,
                            # (pairs, C_in, C_out) of every backbone conv, for FLOP accounting
                            "conv_pairs": torch.tensor(x.cache.pair_log, dtype=torch.int64)})
         # Flow4D's active set is every frame's voxels: F × V sites on the 4D grid (reported like ΔFlow's Δ voxels).

@@ -34,13 +34,22 @@ def sparse_delta(
     """
     if len(keys) != len(feats):
         raise ValueError("keys and feats must have one entry per frame")
-    frame = torch.cat([torch.full((len(k),), f, dtype=torch.int64, device=k.device) for f, k in enumerate(keys)])
-    return sparse_delta_rows(torch.cat(keys), torch.cat(feats), frame, len(keys), decay)
+    dtype, dev = feats[0].dtype, feats[0].device
+    coefs = torch.tensor(delta_coefficients(len(keys), decay), dtype=dtype, device=dev)
+    weights = torch.repeat_interleave(coefs, torch.tensor([len(k) for k in keys], device=dev))
+    compact, base = _compact(keys)
+    groups = group_keys(compact)
+    union = groups.unique if base == 0 else groups.unique + base
+    return union, Segments(groups).sum(torch.cat(feats), weights=weights)
 
 
-def sparse_delta_rows(keys: torch.Tensor, feats: torch.Tensor, frame: torch.Tensor, num_frames: int,
-                      decay: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """The same over concatenated rows: ``frame[i]`` (0 = oldest) says which frame row i belongs to."""
-    coefs = torch.tensor(delta_coefficients(num_frames, decay), dtype=feats.dtype, device=feats.device)
-    groups = group_keys(keys)
-    return groups.unique, Segments(groups).sum(feats, weights=coefs[frame])
+def _compact(keys: list[torch.Tensor]) -> tuple[torch.Tensor, int]:
+    """The frames' keys concatenated, as int32 offsets from the smallest when they span < 2³¹ (each
+    frame's few keys are checked, so the long concatenation is written once and sorted as int32)."""
+    if keys[0].device.type != "cpu" or not any(k.numel() for k in keys):
+        return torch.cat(keys), 0
+    bounds = [torch.aminmax(k) for k in keys if k.numel()]
+    lo, hi = min(int(b.min) for b in bounds), max(int(b.max) for b in bounds)
+    if hi - lo >= 2**31:
+        return torch.cat(keys), 0
+    return torch.cat([(k - lo).to(torch.int32) for k in keys]), lo

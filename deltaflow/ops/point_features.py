@@ -6,9 +6,10 @@ Module names match the reference checkpoints (``feature_net.pfn_layers.0.{0,1}``
 
 In eval mode the net runs folded: with BatchNorm's running statistics folded into the Linear weights
 A = [A₁ A₂ A₃] (one 16×3 block per decoration group), the pre-activation of point p in voxel v is
-(A₁+A₂+A₃)·p + (shift − A₂·mean_v − A₃·centre_v): one 3→16 product per point plus a per-voxel
-term. No (K, 9) decoration is built and BatchNorm is not a pass of its own, which roughly halves
-the per-frame encoder time (it runs once per frame, so it sets how runtime grows with num_frames).
+(A₁+A₂+A₃)·p − A₂·mean_v − A₃·centre_v + shift: one product of [p, mean_v, centre_v] with the
+folded weights, bias included, and an in-place ReLU. No differences p − mean, p − centre are formed
+and BatchNorm is not a pass of its own, which roughly halves the per-frame encoder time (it runs
+once per frame, so it sets how runtime grows with num_frames).
 """
 from __future__ import annotations
 
@@ -21,14 +22,14 @@ from deltaflow.ops.voxelize import VoxelAssignment
 def voxel_centres(vox: VoxelAssignment, voxel_size, range_min, dtype: torch.dtype) -> torch.Tensor:
     """(V, 3) centre of each voxel as the reference computes it: c·v + (v/2 + min), the offset folded
     in double, then cast to ``dtype``."""
-    dev = vox.voxel_coords.device
+    dev = vox.voxel_cells.device
     vs = torch.tensor(voxel_size, dtype=dtype, device=dev)
     offset = torch.tensor([v / 2 + m for v, m in zip(voxel_size, range_min)], dtype=dtype, device=dev)
-    return vox.voxel_coords[:, 1:4].to(dtype) * vs + offset
+    return vox.voxel_cells[:, :3].to(dtype) * vs + offset  # not in place: .to may return the cells themselves
 
 
 def decorate_points(points: torch.Tensor, vox: VoxelAssignment, voxel_size, range_min) -> torch.Tensor:
-    """(K, 9) decoration of the kept points (points already filtered by ``vox.kept``)."""
+    """(K, 9) decoration of the kept points, given in ``vox.kept_rows`` order."""
     mean = vox.segments.mean(points)
     f_cluster = points - mean[vox.point_to_voxel]
     centre = voxel_centres(vox, voxel_size, range_min, points.dtype)[vox.point_to_voxel]
@@ -59,17 +60,23 @@ class PointFeatureNet(nn.Module):
         scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
         return (linear.weight * scale[:, None]).T, bn.bias - bn.running_mean * scale
 
-    def encode(self, points: torch.Tensor, vox: VoxelAssignment, voxel_size, range_min) -> tuple[torch.Tensor, torch.Tensor]:
-        """Point and voxel features of the kept points: ``forward(decorate_points(…))``, folded in eval mode."""
-        if self.training:  # BatchNorm uses batch statistics: no folding
-            return self(decorate_points(points, vox, voxel_size, range_min), vox)
+    def folded_encoder(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(9, C) weights acting on [p, mean_v, centre_v] (``encode``'s form of the folded net) and the
+        (C,) shift; computed once per forward pass and passed to every frame's ``encode``."""
         a, shift = self.folded_weights()
         a_point, a_mean, a_centre = a[0:3], a[3:6], a[6:9]
+        return torch.cat([a_point + a_mean + a_centre, -a_mean, -a_centre]).contiguous(), shift
+
+    def encode(self, points: torch.Tensor, vox: VoxelAssignment, voxel_size, range_min,
+               folded: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Point and voxel features of the kept points (in ``vox.kept_rows`` order):
+        ``forward(decorate_points(…))``, folded in eval mode (``folded``: ``folded_encoder()``)."""
+        if self.training:  # BatchNorm uses batch statistics: no folding
+            return self(decorate_points(points, vox, voxel_size, range_min), vox)
+        weights, shift = folded if folded is not None else self.folded_encoder()
         mean = vox.segments.mean(points)
         centre = voxel_centres(vox, voxel_size, range_min, points.dtype)
-        per_voxel = torch.addmm(shift, mean, -a_mean).addmm_(centre, a_centre, alpha=-1.0)
-        # matmul + add_ rather than addmm: addmm with an inner dimension of 3 is ~2× slower on CPU.
-        point_feats = torch.matmul(points, a_point + a_mean + a_centre)
-        point_feats.add_(per_voxel.index_select(0, vox.point_to_voxel)).relu_()
+        per_voxel = torch.cat([mean, centre], dim=1).index_select(0, vox.point_to_voxel)
+        point_feats = torch.addmm(shift, torch.cat([points, per_voxel], dim=1), weights).relu_()
         voxel_feats = vox.segments.mean(point_feats)
         return point_feats, voxel_feats

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from deltaflow.ops.voxelize import coords_from_keys, linear_keys, lookup_keys
+from deltaflow.ops.voxelize import coords_from_keys, linear_keys
 
 
 @dataclass
@@ -84,33 +84,57 @@ def _sorted_keys(x: SparseTensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def subm_map(x: SparseTensor, kernel_size: tuple[int, ...]) -> SubmMap:
-    """Kernel map of a submanifold conv (output sites = input sites, kernel centred)."""
+    """Kernel map of a submanifold conv (output sites = input sites, kernel centred).
+
+    The neighbour of a site at offset δ has linear key ``key + Σ_d δ_d·stride_d`` (when it lies inside the
+    grid on every axis), so each offset is one binary search of the sorted keys shifted by a constant.
+    Offsets δ and −δ have mirrored pairs (i sees j at δ iff j sees i at −δ), so only the first half of
+    the kernel is searched and the other half is the same pairs swapped.
+    """
     key = ("subm", x.level, tuple(kernel_size))
     if key in x.cache.maps:
         return x.cache.maps[key]
     if any(k % 2 == 0 for k in kernel_size):
         raise ValueError(f"submanifold kernels must be odd, got {kernel_size}")
     skeys, order = _sorted_keys(x)
-    shape = torch.tensor(x.spatial_shape, device=x.coords.device)
+    n = x.coords.shape[0]
+    coords = x.coords.index_select(0, order)  # sites in key order: the searches read memory in order
+    strides = [1] * len(x.spatial_shape)
+    for d in range(len(x.spatial_shape) - 2, -1, -1):
+        strides[d] = strides[d + 1] * int(x.spatial_shape[d + 1])
+    fits: dict[tuple[int, int], torch.Tensor] = {}  # (axis, δ) → sites whose neighbour stays on the grid
+
+    def fits_axis(d: int, delta: int) -> torch.Tensor:
+        if (d, delta) not in fits:
+            c = coords[:, d + 1]
+            fits[d, delta] = (c >= -delta) if delta < 0 else (c < int(x.spatial_shape[d]) - delta)
+        return fits[d, delta]
+
     centre = [k // 2 for k in kernel_size]
-    in_idx, out_idx = [], []
-    centre_index = -1
-    all_rows = torch.arange(x.coords.shape[0], device=x.coords.device)
+    volume = 1
+    for k in kernel_size:
+        volume *= k
+    in_idx: list[torch.Tensor] = [torch.empty(0, dtype=torch.int64)] * volume
+    out_idx: list[torch.Tensor] = [torch.empty(0, dtype=torch.int64)] * volume
+    centre_index = volume // 2  # the middle of the row-major offset order
+    all_rows = torch.arange(n, device=x.coords.device)
+    in_idx[centre_index] = out_idx[centre_index] = all_rows
     for k, offset in enumerate(itertools.product(*[range(s) for s in kernel_size])):
+        if k >= centre_index or n == 0:
+            break
         delta = [o - c for o, c in zip(offset, centre)]
-        if not any(delta):
-            centre_index = k
-            in_idx.append(all_rows)
-            out_idx.append(all_rows)
-            continue
-        nb = x.coords.clone()
-        nb[:, 1:] += torch.tensor(delta, device=nb.device)
-        inside = ((nb[:, 1:] >= 0) & (nb[:, 1:] < shape)).all(dim=1)
-        rows = all_rows[inside]
-        pos, found = lookup_keys(skeys, linear_keys(nb[inside], x.spatial_shape))
-        in_idx.append(order[pos[found]])
-        out_idx.append(rows[found])
-    m = SubmMap(in_idx, out_idx, centre_index, len(in_idx))
+        shift = sum(dl * st for dl, st in zip(delta, strides))
+        query = skeys + shift
+        pos = torch.searchsorted(skeys, query).clamp_(max=n - 1)
+        found = skeys.index_select(0, pos) == query
+        for d, dl in enumerate(delta):
+            if dl:
+                found &= fits_axis(d, dl)
+        sites = torch.nonzero(found).squeeze(1)
+        out_rows, in_rows = order.index_select(0, sites), order.index_select(0, pos.index_select(0, sites))
+        out_idx[k], in_idx[k] = out_rows, in_rows
+        out_idx[volume - 1 - k], in_idx[volume - 1 - k] = in_rows, out_rows  # the mirrored offset −δ
+    m = SubmMap(in_idx, out_idx, centre_index, volume)
     x.cache.maps[key] = m
     return m
 

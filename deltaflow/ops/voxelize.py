@@ -3,14 +3,19 @@
 Coordinates are integer ``[b, x, y, z]`` rows; voxels are identified by one int64 linear key
 ``((b·X + x)·Y + y)·Z + z`` so that sorting keys sorts voxels lexicographically by (b, x, y, z),
 the order the reference's sparse COO coalesce produces. No dense grid is ever allocated.
+
+The kept points of a frame are listed voxel by voxel (ascending row within a voxel): per-voxel sums
+then read contiguous rows and per-voxel values are broadcast to points in memory order, which is
+what makes the per-frame encoder cheap enough for many frames.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 
-from deltaflow.ops.grouping import group_keys
+from deltaflow.ops.grouping import KeyGroups, group_keys
 from deltaflow.ops.scatter import Segments
 
 
@@ -19,10 +24,11 @@ class VoxelAssignment:
     """Which voxel each in-range point falls in, for one frame of a batch."""
 
     kept: torch.Tensor            # (N,) bool: finite and inside the grid
-    kept_rows: torch.Tensor       # (K,) int64 rows of the kept points (``nonzero(kept)``)
-    point_to_voxel: torch.Tensor  # (K,) int64 row into voxel_coords / voxel_keys
-    voxel_coords: torch.Tensor    # (V, 4) int64, sorted by key
+    kept_rows: torch.Tensor       # (K,) int64 rows of the kept points, voxel by voxel (ascending within one)
+    point_to_voxel: torch.Tensor  # (K,) int64 non-decreasing row into voxel_coords / voxel_keys
     voxel_keys: torch.Tensor      # (V,) int64 sorted linear keys
+    voxel_cells: torch.Tensor     # (V, D) spatial cell of each voxel, whole numbers in the points' dtype
+    voxel_batch: torch.Tensor     # (V,) int64 sample of each voxel
     num_points: torch.Tensor      # (V,) int64 points per voxel
     segments: Segments            # the kept points grouped by voxel, for per-voxel sums and means
 
@@ -30,9 +36,14 @@ class VoxelAssignment:
     def num_voxels(self) -> int:
         return int(self.voxel_keys.numel())
 
+    @cached_property
+    def voxel_coords(self) -> torch.Tensor:
+        """(V, 1 + D) int64 [b, x, y, z], sorted by key."""
+        return torch.cat([self.voxel_batch[:, None], self.voxel_cells.to(torch.int64)], dim=1)
+
     @property
     def point_coords(self) -> torch.Tensor:
-        """(K, 4) int64 [b, x, y, z] of the kept points."""
+        """(K, 4) int64 [b, x, y, z] of the kept points (in ``kept_rows`` order)."""
         return self.voxel_coords[self.point_to_voxel]
 
 
@@ -70,13 +81,34 @@ def point_voxel_coords(
     dev, dt = points.device, points.dtype
     vs = torch.tensor(voxel_size, dtype=dt, device=dev)
     lo = torch.tensor(range_min, dtype=dt, device=dev)
-    c = torch.floor((points - lo) / vs)
+    c = torch.sub(points, lo).div_(vs).floor_()
     inside = None
     for d, size in enumerate(grid_size):  # column by column: faster than a (N, D) compare + all(dim=1)
         col = c[:, d]
         ok = (col >= 0) & (col < size)
         inside = ok if inside is None else inside & ok
     return c, inside
+
+
+def _kept_point_keys(cells: torch.Tensor, batch: torch.Tensor, grid_size: tuple[int, ...]) -> torch.Tensor:
+    """Linear keys of kept points from their whole-float cells: int32 when every key of the batch fits
+    (any grid of < 2³¹ cells per batch on CPU), which halves the cost of the sort; int64 otherwise."""
+    num_batches = int(batch.max()) + 1 if batch.numel() else 1
+    cells_per_sample = 1
+    for size in grid_size:
+        cells_per_sample *= int(size)
+    dtype = torch.int32 if num_batches * cells_per_sample < 2**31 and cells.device.type == "cpu" else torch.int64
+    strides = [1] * len(grid_size)
+    for d in range(len(grid_size) - 2, -1, -1):
+        strides[d] = strides[d + 1] * int(grid_size[d + 1])
+    if cells_per_sample <= 2**24 and cells.dtype == torch.float32:
+        # Whole numbers below 2²⁴ and their sums are exact in float32: one matrix-vector product.
+        key = torch.mv(cells, torch.tensor(strides, dtype=cells.dtype, device=cells.device)).to(dtype)
+    else:
+        key = (cells.to(dtype) * torch.tensor(strides, dtype=dtype, device=cells.device)).sum(1, dtype=dtype)
+    if num_batches > 1:
+        key += batch.to(dtype) * cells_per_sample
+    return key
 
 
 def voxelize(
@@ -86,20 +118,25 @@ def voxelize(
     point_cloud_range: tuple[float, ...],
     grid_size: tuple[int, int, int],
 ) -> VoxelAssignment:
-    """Assign (N, 3) points of a concatenated batch to voxels."""
+    """Assign (N, 3) points of a concatenated batch to voxels (kept points listed voxel by voxel)."""
     c, kept = point_voxel_coords(points[:, :3], voxel_size, point_cloud_range[:3], grid_size)
-    kept_rows = torch.nonzero(kept).squeeze(1)
-    pc = torch.cat([batch_index.index_select(0, kept_rows)[:, None].to(torch.int64),
-                    c.index_select(0, kept_rows).to(torch.int64)], dim=1)
-    groups = group_keys(linear_keys(pc, grid_size))
+    rows = torch.nonzero(kept).squeeze(1)
+    cells = c.index_select(0, rows)
+    batch = batch_index.index_select(0, rows)
+    groups = group_keys(_kept_point_keys(cells, batch, grid_size))
+    # Re-expressed over the voxel-ordered points, each voxel's points are one contiguous run.
+    ordered = KeyGroups(groups.unique, groups.counts, torch.arange(rows.numel(), device=rows.device),
+                        groups.group_of_sorted, groups.starts)
+    first = groups.first  # a point of each voxel: its cell is the voxel's (no key division)
     return VoxelAssignment(
         kept=kept,
-        kept_rows=kept_rows,
-        point_to_voxel=groups.inverse,
-        voxel_coords=pc.index_select(0, groups.first),
+        kept_rows=rows.index_select(0, groups.order),
+        point_to_voxel=groups.group_of_sorted,
         voxel_keys=groups.unique,
+        voxel_cells=cells.index_select(0, first),
+        voxel_batch=batch.index_select(0, first),
         num_points=groups.counts,
-        segments=Segments(groups),
+        segments=Segments(ordered),
     )
 
 

@@ -125,8 +125,9 @@ def test_pseudo_image_holds_each_pillar_mean_feature_at_row_y_column_x():
         torch.tensor([[-6.3, 6.3, 2.9, 0, 0, 0, -6.3 + 6.3, 6.3 - 6.3, 2.9]])).squeeze(0), atol=1e-5)
     occupied = image.abs().sum(1)[0] > 0
     assert int(occupied.sum()) == 2
-    # The sparse gather reads the same columns back.
-    assert torch.equal(gather_pillars(image, vox.point_coords), image[0, :, [row, row, 63], [col, col, 0]].T)
+    # The sparse gather reads the same columns back (kept points are listed pillar by pillar).
+    assert rows.tolist() == [2, 0, 1]
+    assert torch.equal(gather_pillars(image, vox.point_coords), image[0, :, [63, row, row], [0, col, col]].T)
 
 
 def test_frame_roles_and_swapping_the_frames_changes_the_output():

@@ -67,7 +67,11 @@ def test_parity_of_intermediates(reference):
     assert np.allclose(out.extras["delta_features"].numpy(), exp["delta_features"][order.numpy()], rtol=1e-5, atol=1e-5)
     # In-range points of P_{t−1}, their 16-d features, and the residual on them.
     assert np.array_equal(np.nonzero(out.in_range.numpy())[0], exp["valid_point_index"])
-    assert np.allclose(out.extras["point_features"].numpy(), exp["pc0_point_features"], rtol=1e-5, atol=1e-5)
+    # Our point features are listed voxel by voxel; "point_rows" says which point each row is.
+    rows = out.extras["point_rows"].numpy()
+    assert np.array_equal(np.sort(rows), exp["valid_point_index"])
+    ref_row = np.searchsorted(exp["valid_point_index"], rows)
+    assert np.allclose(out.extras["point_features"].numpy(), exp["pc0_point_features"][ref_row], rtol=1e-5, atol=1e-5)
     ref_out_keys = linear_keys(torch.from_numpy(exp["backbone_out_indices_bxyz"]).long(), grid)
     ours = dict(zip(out.extras["backbone_keys"].tolist(), out.extras["backbone_features"].numpy()))
     ref_feats = exp["backbone_out_features"]
@@ -237,3 +241,25 @@ class TestBadInput:
             ab = small(both).flow_total
             sa, sb = small(fa).flow_total, small(fb).flow_total
         assert torch.allclose(ab, torch.cat([sa, sb]), atol=1e-5)
+
+
+def test_history_moves_into_the_ego_frame_of_p_t_which_stays_as_given():
+    from deltaflow.models.base import frames_from_numpy
+    from deltaflow.models.deltaflow import frames_in_latest_ego
+
+    rng = np.random.default_rng(0)
+    pts = [rng.uniform(-50, 50, (100, 3)).astype(np.float32) for _ in range(3)]
+    yaw = [0.0, 0.1, 0.25]
+    poses = []
+    for i, a in enumerate(yaw):
+        T = np.eye(4)
+        T[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+        T[:3, 3] = [1000.0 + 3 * i, -500.0 + i, 0.2 * i]  # world coordinates far from the origin
+        poses.append(T)
+    moved, rel = frames_in_latest_ego(frames_from_numpy(pts, poses, None, 3))
+    assert torch.equal(moved[-1], torch.from_numpy(pts[-1]))  # bit for bit: no inv(pose_t)·pose_t rounding
+    assert torch.equal(rel[0, -1], torch.eye(4, dtype=torch.float64))
+    for f in range(2):  # T = inv(pose_t)·pose_f applied in float64, then rounded to float32
+        T = np.linalg.inv(poses[-1]) @ poses[f]
+        expected = (pts[f].astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+        assert np.array_equal(moved[f].numpy(), expected)

@@ -54,3 +54,20 @@ def test_constant_feature_size_whatever_n():
 def test_needs_two_frames():
     with pytest.raises(ValueError, match="at least 2 frames"):
         delta_coefficients(1, 0.4)
+
+
+@pytest.mark.parametrize("base, spread", [(0, 1000), (2**40, 1000), (0, 2**33)])
+def test_union_matches_brute_force_for_narrow_and_wide_key_spans(base, spread):
+    """Keys spanning < 2³¹ are sorted as int32 offsets, wider ones as int64: same union and sums;
+    an empty frame contributes nothing."""
+    g = torch.Generator().manual_seed(0)
+    keys = [torch.unique(torch.randint(0, spread, (n,), generator=g)) + base for n in (40, 0, 60, 50)]
+    feats = [torch.randn(len(k), 3, generator=g, dtype=torch.float64) for k in keys]
+    coefs = delta_coefficients(4, 0.4)
+    expected: dict[int, torch.Tensor] = {}
+    for f, (k, x) in enumerate(zip(keys, feats)):
+        for key, row in zip(k.tolist(), x):
+            expected[key] = expected.get(key, torch.zeros(3, dtype=torch.float64)) + coefs[f] * row
+    union, d = sparse_delta(keys, feats, decay=0.4)
+    assert union.dtype == torch.int64 and union.tolist() == sorted(expected)
+    assert torch.allclose(d, torch.stack([expected[k] for k in sorted(expected)]), atol=1e-12)
