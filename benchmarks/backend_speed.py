@@ -3,8 +3,8 @@
 Runs the backbone of ``deltaflow-av2-leaderboard`` (random init, seeded) on the Δ tensor of the
 fixture's real 5-frame input with the pure-PyTorch backend at 1 and 2 threads and, where spconv's CPU
 wheel is installed, with spconv at 1 thread (spconv's CPU scatter is unreliable with more threads:
-see the issue). Median of ``--repeats`` after one warm-up; kernel maps are built inside each timed
-forward for both backends.
+see the issue). Median of ``--repeats`` interleaved rounds (each runs every configuration once) after
+one warm-up round; kernel maps are built inside each timed forward for both backends.
 
     python benchmarks/backend_speed.py [--repeats 5]
 """
@@ -38,6 +38,7 @@ def main() -> None:
     if not FIXTURE.exists():
         sys.exit(f"{FIXTURE} not found: this benchmark needs ../shared beside the repository")
     torch.manual_seed(0)
+    threads_before = torch.get_num_threads()
     model = deltaflow.load("deltaflow-av2-leaderboard", device="cpu")
     frames, poses = make_frames(5)
     with torch.no_grad():
@@ -45,41 +46,45 @@ def main() -> None:
     grid = model.config.grid_size
     feats, coords = out.extras["delta_features"], coords_from_keys(out.extras["delta_keys"], grid)
 
-    def run(backend: str, threads: int):
+    def forward(backend: str, threads: int):
         torch.set_num_threads(threads)
-        times, y = [], None
         with torch.no_grad(), using_backend(backend), warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            for i in range(args.repeats + 1):
-                x = SparseTensor(feats, coords, grid, 1)
-                t = time.perf_counter()
-                y = model.backbone(x)
-                if i:
-                    times.append(time.perf_counter() - t)
-        order = torch.argsort(y.keys)
-        return statistics.median(times), y.features[order]
+            x = SparseTensor(feats, coords, grid, 1)
+            t = time.perf_counter()
+            y = model.backbone(x)
+            return time.perf_counter() - t, y
 
-    rows, ref = [], None
     try:
         import spconv  # noqa: F401
         have_spconv = True
     except ImportError:
         have_spconv = False
-    if have_spconv:
-        t, ref = run("spconv", 1)
-        rows.append({"backend": "spconv (CPU wheel)", "threads": 1, "seconds": t})
-    for threads in (1, 2):
-        t, y = run("torch", threads)
-        row = {"backend": "torch", "threads": threads, "seconds": t}
-        if ref is not None:
-            row["max_abs_diff_vs_spconv"] = float((y - ref).abs().max())
+    configs = ([("spconv", 1)] if have_spconv else []) + [("torch", 1), ("torch", 2)]
+    times: dict = {c: [] for c in configs}
+    outputs: dict = {}
+    for i in range(args.repeats + 1):  # interleaved rounds, the first a warm-up
+        for c in configs:
+            t, y = forward(*c)
+            if i:
+                times[c].append(t)
+            outputs[c] = y.features[torch.argsort(y.keys)]
+    torch.set_num_threads(threads_before)
+    rows, ref = [], outputs.get(("spconv", 1))
+    for backend, threads in configs:
+        row = {"backend": "spconv (CPU wheel)" if backend == "spconv" else backend, "threads": threads,
+               "seconds": statistics.median(times[backend, threads])}
+        if ref is not None and backend == "torch":
+            row["max_abs_diff_vs_spconv"] = float((outputs[backend, threads] - ref).abs().max())
         rows.append(row)
     print(f"leaderboard MinkUNet on {feats.shape[0]} Δ voxels, median of {args.repeats}")
     for r in rows:
         extra = f"  max |Δ| vs spconv {r['max_abs_diff_vs_spconv']:.2e}" if "max_abs_diff_vs_spconv" in r else ""
         print(f"{r['backend']:>20s} {r['threads']} thread(s): {r['seconds']:.3f} s{extra}")
     if have_spconv:
-        print(f"torch / spconv at 1 thread: {rows[1]['seconds'] / rows[0]['seconds']:.2f}×")
+        print(f"torch / spconv at 1 thread: {rows[1]['seconds'] / rows[0]['seconds']:.2f}×; torch at 2 threads / "
+              f"spconv at 1 (the only thread count at which its CPU build is correct): "
+              f"{rows[2]['seconds'] / rows[0]['seconds']:.2f}×")
     print(json.dumps({"voxels": int(feats.shape[0]), "rows": rows}))
 
 

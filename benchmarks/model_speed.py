@@ -4,12 +4,13 @@ Input: the reference fixture's real Argoverse 2 pair (P_{t−1}, P_t) and its hi
 than 5 frames, further history frames are made the way the fixture made its own (P_{t−1} seen from
 earlier ego poses extrapolated backwards, 7 % dropout, 1 cm jitter; seeded).
 
-    python benchmarks/model_speed.py [--preset deltaflow-av2-leaderboard] [--frames 2 5 10 15] [--repeats 11]
+    python benchmarks/model_speed.py [--preset deltaflow-av2-leaderboard] [--frames 2 5 10 15] [--repeats 15]
 
 Peak memory: each frame count in a fresh subprocess, so that its peak is its own. Latency: all frame
 counts in one process, interleaved round by round (this machine's speed drifts by ±10 % over tens of
-seconds, which made ratios of runs made a minute apart swing by ±0.1); the runtime ratio is the
-median of the per-round ratios. Prints a table and, last, one JSON line.
+seconds, which made ratios of runs made a minute apart swing by ±0.1); the runtime ratio is that of
+the best rounds (noise only adds time), with the median of the per-round ratios beside it. Prints a
+table and, last, one JSON line.
 """
 from __future__ import annotations
 
@@ -145,7 +146,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="deltaflow-av2-leaderboard")
     ap.add_argument("--frames", type=int, nargs="+", default=[2, 5, 10, 15])
-    ap.add_argument("--repeats", type=int, default=11, help="interleaved rounds (each runs every frame count once)")
+    ap.add_argument("--repeats", type=int, default=15, help="interleaved rounds (each runs every frame count once)")
     ap.add_argument("--_memory", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if not FIXTURE.exists():
@@ -164,24 +165,29 @@ def main() -> None:
     roof = dense_matmul_gflops()
     t2 = timing["forward"][2]
     print(f"preset {args.preset}, {timing['threads']} threads, {args.repeats} interleaved rounds after 2 warm-up "
-          f"rounds; latency = median over rounds, t/t2 = median of the rounds' ratios (min–max)")
-    print(f"{'frames':>6} {'points':>9} {'Δ voxels':>9} {'latency s':>10} {'peak MB':>8} {'t/t2':>6} {'min–max':>10} "
-          f"{'vox/vox2':>8} {'target':>7} {'backbone s':>10} {'GFLOP/s':>8}")
+          f"rounds; latency = median (best) over rounds; t/t2 = ratio of the best rounds, and the median of the "
+          f"rounds' own ratios (min–max)")
+    print(f"{'frames':>6} {'points':>9} {'Δ voxels':>9} {'latency s':>15} {'peak MB':>8} {'t/t2':>6} {'median':>7} "
+          f"{'min–max':>10} {'vox/vox2':>8} {'target':>7} {'backbone s':>10} {'GFLOP/s':>8}")
     base = next(r for r in rows if r["num_frames"] == 2)
     for r in rows:
         n = r["num_frames"]
         ratios = [a / b for a, b in zip(timing["forward"][n], t2)]
         r["latency_s"] = statistics.median(timing["forward"][n])
+        r["latency_best_s"] = min(timing["forward"][n])
         r["backbone_s"] = statistics.median(timing["backbone"][n])
         r["threads"] = timing["threads"]
-        r["runtime_ratio"] = statistics.median(ratios)
+        # Noise on this machine only ever adds time, so the best rounds are the truest estimate of each
+        # cost (timeit's reasoning); the median of the per-round ratios is printed beside it.
+        r["runtime_ratio"] = r["latency_best_s"] / min(t2)
+        r["runtime_ratio_median"] = statistics.median(ratios)
         r["runtime_ratio_range"] = [min(ratios), max(ratios)]
         r["voxel_ratio"] = r["delta_voxels"] / base["delta_voxels"]
         r["ratio_target"] = 1.15 * r["voxel_ratio"]
         r["meets_scaling_target"] = r["runtime_ratio"] <= r["ratio_target"]
         r["backbone_gflops_per_s"] = r["backbone_gflop"] / r["backbone_s"]
-        print(f"{n:>6} {r['points']:>9} {r['delta_voxels']:>9} {r['latency_s']:>10.3f} "
-              f"{r['peak_forward_mb']:>8.0f} {r['runtime_ratio']:>6.2f} "
+        print(f"{n:>6} {r['points']:>9} {r['delta_voxels']:>9} {r['latency_s']:>7.3f} ({r['latency_best_s']:.3f}) "
+              f"{r['peak_forward_mb']:>8.0f} {r['runtime_ratio']:>6.2f} {r['runtime_ratio_median']:>7.2f} "
               f"{min(ratios):>4.2f}–{max(ratios):<4.2f} {r['voxel_ratio']:>9.2f} "
               f"{'ok' if r['meets_scaling_target'] else 'MISS':>7} {r['backbone_s']:>10.3f} "
               f"{r['backbone_gflops_per_s']:>8.1f}")

@@ -61,11 +61,13 @@ class PointVoxelEncoder(nn.Module):
         self.grid_size = config.grid_size
         self.feature_net = PointFeatureNet(config.point_feature_dim)
 
-    def forward(self, points: torch.Tensor, batch_index: torch.Tensor, exclude: torch.Tensor | None,
+    def forward(self, points: torch.Tensor, batch_index: torch.Tensor | None, exclude: torch.Tensor | None,
                 folded: tuple[torch.Tensor, torch.Tensor] | None = None):
+        """One frame; ``batch_index`` (N,) the sample of each point (None: a single sample)."""
         if exclude is not None and bool(exclude.any()):
             idx = torch.nonzero(~exclude).squeeze(1)
-            points, batch_index = points.index_select(0, idx), batch_index.index_select(0, idx)
+            points = points.index_select(0, idx)
+            batch_index = None if batch_index is None else batch_index.index_select(0, idx)
         else:
             idx = None
         vox = voxelize(points, batch_index, self.voxel_size, self.point_cloud_range, self.grid_size)
@@ -81,7 +83,7 @@ class PointVoxelEncoder(nn.Module):
         folded = None if self.training else self.feature_net.folded_encoder()  # once, not per frame
         for f, pts in enumerate(moved):
             exclude = None if frames.ground_mask is None else frames.ground_mask[f]
-            yield self(pts, frames.batch_index(f), exclude, folded)
+            yield self(pts, frames.batch_index(f) if frames.batch_size > 1 else None, exclude, folded)
 
 
 class DeltaFlow(SceneFlowModel):

@@ -76,7 +76,7 @@ class PointFeatureNet(nn.Module):
         weights, shift = folded if folded is not None else self.folded_encoder()
         mean = vox.segments.mean(points)
         centre = voxel_centres(vox, voxel_size, range_min, points.dtype)
-        per_voxel = torch.cat([mean, centre], dim=1).index_select(0, vox.point_to_voxel)
-        point_feats = torch.addmm(shift, torch.cat([points, per_voxel], dim=1), weights).relu_()
+        voxel_terms = torch.cat([mean, centre], dim=1).index_select(0, vox.point_to_voxel)  # of each point's voxel
+        point_feats = torch.addmm(shift, torch.cat([points, voxel_terms], dim=1), weights).relu_()
         voxel_feats = vox.segments.mean(point_feats)
         return point_feats, voxel_feats

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from deltaflow.ops.voxelize import coords_from_keys, linear_keys
+from deltaflow.ops.voxelize import coords_from_keys, key_strides, linear_keys
 
 
 @dataclass
@@ -99,9 +99,7 @@ def subm_map(x: SparseTensor, kernel_size: tuple[int, ...]) -> SubmMap:
     skeys, order = _sorted_keys(x)
     n = x.coords.shape[0]
     coords = x.coords.index_select(0, order)  # sites in key order: the searches read memory in order
-    strides = [1] * len(x.spatial_shape)
-    for d in range(len(x.spatial_shape) - 2, -1, -1):
-        strides[d] = strides[d + 1] * int(x.spatial_shape[d + 1])
+    strides = key_strides(x.spatial_shape)
     fits: dict[tuple[int, int], torch.Tensor] = {}  # (axis, δ) → sites whose neighbour stays on the grid
 
     def fits_axis(d: int, delta: int) -> torch.Tensor:
@@ -114,8 +112,9 @@ def subm_map(x: SparseTensor, kernel_size: tuple[int, ...]) -> SubmMap:
     volume = 1
     for k in kernel_size:
         volume *= k
-    in_idx: list[torch.Tensor] = [torch.empty(0, dtype=torch.int64)] * volume
-    out_idx: list[torch.Tensor] = [torch.empty(0, dtype=torch.int64)] * volume
+    no_pairs = torch.empty(0, dtype=torch.int64, device=x.coords.device)
+    in_idx: list[torch.Tensor] = [no_pairs] * volume
+    out_idx: list[torch.Tensor] = [no_pairs] * volume
     centre_index = volume // 2  # the middle of the row-major offset order
     all_rows = torch.arange(n, device=x.coords.device)
     in_idx[centre_index] = out_idx[centre_index] = all_rows

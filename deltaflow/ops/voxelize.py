@@ -56,6 +56,14 @@ def linear_keys(coords: torch.Tensor, spatial_shape: tuple[int, ...]) -> torch.T
     return key
 
 
+def key_strides(spatial_shape: tuple[int, ...]) -> list[int]:
+    """How much a linear key grows per unit step along each spatial axis (row-major)."""
+    strides = [1] * len(spatial_shape)
+    for d in range(len(spatial_shape) - 2, -1, -1):
+        strides[d] = strides[d + 1] * int(spatial_shape[d + 1])
+    return strides
+
+
 def coords_from_keys(keys: torch.Tensor, spatial_shape: tuple[int, ...]) -> torch.Tensor:
     cols = []
     rest = keys
@@ -90,17 +98,15 @@ def point_voxel_coords(
     return c, inside
 
 
-def _kept_point_keys(cells: torch.Tensor, batch: torch.Tensor, grid_size: tuple[int, ...]) -> torch.Tensor:
+def _kept_point_keys(cells: torch.Tensor, batch: torch.Tensor | None, grid_size: tuple[int, ...]) -> torch.Tensor:
     """Linear keys of kept points from their whole-float cells: int32 when every key of the batch fits
     (any grid of < 2³¹ cells per batch on CPU), which halves the cost of the sort; int64 otherwise."""
-    num_batches = int(batch.max()) + 1 if batch.numel() else 1
+    num_batches = int(batch.max()) + 1 if batch is not None and batch.numel() else 1
     cells_per_sample = 1
     for size in grid_size:
         cells_per_sample *= int(size)
     dtype = torch.int32 if num_batches * cells_per_sample < 2**31 and cells.device.type == "cpu" else torch.int64
-    strides = [1] * len(grid_size)
-    for d in range(len(grid_size) - 2, -1, -1):
-        strides[d] = strides[d + 1] * int(grid_size[d + 1])
+    strides = key_strides(grid_size)
     if cells_per_sample <= 2**24 and cells.dtype == torch.float32:
         # Whole numbers below 2²⁴ and their sums are exact in float32: one matrix-vector product.
         key = torch.mv(cells, torch.tensor(strides, dtype=cells.dtype, device=cells.device)).to(dtype)
@@ -113,16 +119,17 @@ def _kept_point_keys(cells: torch.Tensor, batch: torch.Tensor, grid_size: tuple[
 
 def voxelize(
     points: torch.Tensor,
-    batch_index: torch.Tensor,
+    batch_index: torch.Tensor | None,
     voxel_size: tuple[float, float, float],
     point_cloud_range: tuple[float, ...],
     grid_size: tuple[int, int, int],
 ) -> VoxelAssignment:
-    """Assign (N, 3) points of a concatenated batch to voxels (kept points listed voxel by voxel)."""
+    """Assign (N, 3) points of a concatenated batch to voxels (kept points listed voxel by voxel);
+    ``batch_index`` (N,) is the sample of each point, or None for a single sample."""
     c, kept = point_voxel_coords(points[:, :3], voxel_size, point_cloud_range[:3], grid_size)
     rows = torch.nonzero(kept).squeeze(1)
     cells = c.index_select(0, rows)
-    batch = batch_index.index_select(0, rows)
+    batch = None if batch_index is None else batch_index.index_select(0, rows)
     groups = group_keys(_kept_point_keys(cells, batch, grid_size))
     # Re-expressed over the voxel-ordered points, each voxel's points are one contiguous run.
     ordered = KeyGroups(groups.unique, groups.counts, torch.arange(rows.numel(), device=rows.device),
@@ -134,7 +141,8 @@ def voxelize(
         point_to_voxel=groups.group_of_sorted,
         voxel_keys=groups.unique,
         voxel_cells=cells.index_select(0, first),
-        voxel_batch=batch.index_select(0, first),
+        voxel_batch=(torch.zeros(first.numel(), dtype=torch.int64, device=first.device) if batch is None
+                     else batch.index_select(0, first)),
         num_points=groups.counts,
         segments=Segments(ordered),
     )

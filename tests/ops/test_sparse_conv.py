@@ -93,6 +93,27 @@ def test_4d_submanifold_kernels_match_brute_force(kernel):
     assert torch.allclose(conv(x).features, brute_subm(x, conv.weight.detach(), kernel), atol=1e-5)
 
 
+@pytest.mark.parametrize("shape, kernel", [((4, 5, 3), (3, 3, 3)), ((6, 4, 4), (5, 3, 1)), ((3, 3, 3, 2), (3, 3, 3, 3))])
+def test_submanifold_pairs_equal_brute_force_search(shape, kernel):
+    """Shifted-key search with mirrored half-kernel: exactly the pairs of a coordinate lookup, sites in
+    any order, two samples (no pair across samples or across a grid border)."""
+    from deltaflow.ops.sparse_tensor import subm_map
+
+    x = random_sparse(int(0.4 * 2 * torch.tensor(shape).prod()), shape, 1)
+    x = SparseTensor(x.features, x.coords[torch.randperm(len(x.coords))], x.spatial_shape, 2)
+    m = subm_map(x, kernel)
+    row = {tuple(c): i for i, c in enumerate(x.coords.tolist())}
+    offsets = list(itertools.product(*[range(k) for k in kernel]))
+    assert m.center == offsets.index(tuple(k // 2 for k in kernel))
+    for k, off in enumerate(offsets):
+        expected = set()
+        for c, i in row.items():
+            nb = (c[0],) + tuple(v + o - kk // 2 for v, o, kk in zip(c[1:], off, kernel))
+            if nb in row:
+                expected.add((i, row[nb]))
+        assert set(zip(m.out_idx[k].tolist(), m.in_idx[k].tolist())) == expected, off
+
+
 def test_4d_strided_conv_with_unit_time_stride():
     x = random_sparse(150, (6, 6, 4, 3), 3)
     down = StridedConv(3, 2, (2, 2, 2, 1), (2, 2, 2, 1), ndim=4)

@@ -74,3 +74,12 @@ def test_int32_and_int64_keys_agree_for_batches():
     k64 = _kept_point_keys(c, b, big)
     assert k64.dtype == torch.int64
     assert torch.equal(k64, linear_keys(torch.cat([b[:, None], c.long()], 1), big))
+
+
+def test_single_sample_needs_no_batch_index():
+    rng = np.random.default_rng(2)
+    p = torch.from_numpy(rng.uniform(-1.2, 1.2, size=(500, 3)).astype(np.float32))
+    a = voxelize(p, torch.zeros(500, dtype=torch.long), VOXEL, RANGE, GRID)
+    b = voxelize(p, None, VOXEL, RANGE, GRID)
+    for field in ("kept", "kept_rows", "point_to_voxel", "voxel_keys", "voxel_cells", "voxel_batch", "voxel_coords"):
+        assert torch.equal(getattr(a, field), getattr(b, field)), field
