@@ -4,7 +4,7 @@ Input: the reference fixture's real Argoverse 2 pair (P_{t−1}, P_t) and its hi
 than 5 frames, further history frames are made the way the fixture made its own (P_{t−1} seen from
 earlier ego poses extrapolated backwards, 7 % dropout, 1 cm jitter; seeded).
 
-    python benchmarks/model_speed.py [--preset deltaflow-av2-leaderboard] [--frames 2 5 10 15] [--repeats 15]
+    python benchmarks/model_speed.py [--preset deltaflow-av2-leaderboard] [--frames 2 5 10 15] [--repeats 25]
 
 Peak memory: each frame count in a fresh subprocess, so that its peak is its own. Latency: all frame
 counts in one process, interleaved round by round (this machine's speed drifts by ±10 % over tens of
@@ -146,7 +146,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="deltaflow-av2-leaderboard")
     ap.add_argument("--frames", type=int, nargs="+", default=[2, 5, 10, 15])
-    ap.add_argument("--repeats", type=int, default=15, help="interleaved rounds (each runs every frame count once)")
+    ap.add_argument("--repeats", type=int, default=25, help="interleaved rounds (each runs every frame count once)")
     ap.add_argument("--_memory", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if not FIXTURE.exists():
