@@ -37,19 +37,5 @@ def sparse_delta(
     dtype, dev = feats[0].dtype, feats[0].device
     coefs = torch.tensor(delta_coefficients(len(keys), decay), dtype=dtype, device=dev)
     weights = torch.repeat_interleave(coefs, torch.tensor([len(k) for k in keys], device=dev))
-    compact, base = _compact(keys)
-    groups = group_keys(compact)
-    union = groups.unique if base == 0 else groups.unique + base
-    return union, Segments(groups).sum(torch.cat(feats), weights=weights)
-
-
-def _compact(keys: list[torch.Tensor]) -> tuple[torch.Tensor, int]:
-    """The frames' keys concatenated, as int32 offsets from the smallest when they span < 2³¹ (each
-    frame's few keys are checked, so the long concatenation is written once and sorted as int32)."""
-    if keys[0].device.type != "cpu" or not any(k.numel() for k in keys):
-        return torch.cat(keys), 0
-    bounds = [torch.aminmax(k) for k in keys if k.numel()]
-    lo, hi = min(int(b.min) for b in bounds), max(int(b.max) for b in bounds)
-    if hi - lo >= 2**31:
-        return torch.cat(keys), 0
-    return torch.cat([(k - lo).to(torch.int32) for k in keys]), lo
+    groups = group_keys(torch.cat(keys))  # sorted as int32 offsets when the keys span < 2³¹
+    return groups.unique, Segments(groups).sum(torch.cat(feats), weights=weights)

@@ -22,7 +22,7 @@ class KeyGroups:
     counts: torch.Tensor          # (U,) int64 rows per group
     order: torch.Tensor           # (N,) int64 rows sorted by group (stable: ascending row within a group)
     group_of_sorted: torch.Tensor  # (N,) int64 group of row ``order[j]``
-    starts: torch.Tensor | None = None  # (U,) position in ``order`` where each group begins
+    starts: torch.Tensor          # (U,) position in ``order`` where each group begins
 
     @cached_property
     def inverse(self) -> torch.Tensor:
@@ -34,8 +34,7 @@ class KeyGroups:
     @property
     def first(self) -> torch.Tensor:
         """(U,) the first row of each group."""
-        starts = self.starts if self.starts is not None else torch.cumsum(self.counts, 0) - self.counts
-        return self.order.index_select(0, starts)
+        return self.order.index_select(0, self.starts)
 
 
 def group_keys(keys: torch.Tensor) -> KeyGroups:
@@ -45,7 +44,7 @@ def group_keys(keys: torch.Tensor) -> KeyGroups:
     n = keys.numel()
     if n == 0:
         empty = keys.new_zeros(0, dtype=torch.int64)
-        return KeyGroups(empty, empty, empty, empty)
+        return KeyGroups(empty, empty, empty, empty, empty)
     lo_i = 0
     if keys.dtype == torch.int64 and keys.device.type == "cpu":
         lo, hi = torch.aminmax(keys)
