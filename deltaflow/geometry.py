@@ -2,16 +2,23 @@
 
 A matrix named ``city_SE3_ego`` maps points expressed in the ego frame into the city frame.
 Everything here is float64: ego compensation in float32 moves static points by up to a millimetre
-on real Argoverse 2 poses (SPEC §1, §5).
+on real Argoverse 2 poses (SPEC §1, §5). The one exception is ``precision="reference"`` of the batched
+helpers, which reproduces the reference implementation's float32 arithmetic for bit-level parity with
+its published outputs.
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 # torch is imported lazily: preprocessing workers use these helpers on numpy arrays only.
 ArrayOrTensor = Any
+
+# How ego motion is applied to points: exact (float64 arithmetic, float32 result) or the reference's
+# (OpenSceneFlow ``cal_pose0to1`` + ``wrap_batch_pcs``: transform rounded to float32, applied in float32).
+EgoPrecision = Literal["float64", "reference"]
+EGO_PRECISIONS: tuple[str, ...] = ("float64", "reference")
 
 
 def _is_tensor(x) -> bool:
@@ -127,3 +134,53 @@ def se3_from_rt(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 def _check_shape(T: np.ndarray) -> None:
     if T.shape[-2:] != (4, 4):
         raise ValueError(f"expected a 4x4 transform, got shape {T.shape}")
+
+
+def relative_poses(world_SE3_ego, precision: EgoPrecision = "float64"):
+    """``ego_t_SE3_ego_f`` (B, F, 4, 4) float64 from poses (B, F, 4, 4) ego→world, frame t the last:
+    each frame directly as inv(pose_t)·pose_f (not chained); the last entry is the identity exactly.
+
+    ``"reference"``: the reference's ``cal_pose0to1`` — inv(pose_t) built as [Rᵀ, Σ_j Rᵀ_ij·(−t_j)] in
+    float64, one 4×4 product per sample and frame, then rounded to float32 (returned as float64 values of
+    that rounding, so both precisions share one dtype downstream)."""
+    import torch
+
+    poses = world_SE3_ego.to(torch.float64)
+    if precision == "float64":
+        rel = torch.linalg.inv(poses[:, -1])[:, None] @ poses
+    elif precision == "reference":
+        rel = torch.empty_like(poses)
+        for b in range(poses.shape[0]):
+            R, t = poses[b, -1, :3, :3], poses[b, -1, :3, 3]
+            inv = torch.eye(4, dtype=torch.float64, device=poses.device)
+            inv[:3, :3] = R.T
+            inv[:3, 3] = (R.T * -t).sum(axis=1)
+            for f in range(poses.shape[1]):
+                rel[b, f] = (inv @ poses[b, f]).to(torch.float32).to(torch.float64)
+    else:
+        raise ValueError(f"ego precision must be one of {EGO_PRECISIONS}, got {precision!r}")
+    rel[:, -1] = torch.eye(4, dtype=torch.float64, device=rel.device)
+    return rel
+
+
+def transform_by_sample(points, offsets, T, displacement: bool = False, precision: EgoPrecision = "float64"):
+    """Apply T[b] (B, 4, 4) to the rows of sample b of concatenated points (``offsets`` (B + 1,)):
+    ``T·p``, or the displacement ``T·p − p``; float32 result.
+
+    ``"float64"``: float64 arithmetic, rounded once at the end. ``"reference"``: T rounded to float32 and
+    applied in float32 as the reference does (``p @ R.T + t``, then ``− p``)."""
+    import torch
+
+    if precision not in EGO_PRECISIONS:
+        raise ValueError(f"ego precision must be one of {EGO_PRECISIONS}, got {precision!r}")
+    out = torch.empty_like(points, dtype=torch.float32)
+    bounds = offsets.tolist()
+    dtype = torch.float64 if precision == "float64" else torch.float32
+    for b in range(len(bounds) - 1):  # one GEMM per sample, no per-point matrices
+        lo, hi = bounds[b], bounds[b + 1]
+        if hi > lo:
+            p = points[lo:hi].to(dtype)
+            Tb = T[b].to(dtype)
+            q = torch.matmul(p, Tb[:3, :3].T).add_(Tb[:3, 3])  # same bits as addmm, twice as fast on CPU
+            out[lo:hi] = q.sub_(p) if displacement else q
+    return out

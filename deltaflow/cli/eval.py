@@ -16,6 +16,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from deltaflow.cli.model_options import add_model_options, load_model
+
 SAVE_EVERY = 50
 
 
@@ -41,7 +43,7 @@ def register(sub) -> None:
     p.add_argument("--name", default="eval", help="base name of the output files (default: eval)")
     p.add_argument("--restart", action="store_true", help="ignore a saved state and start over")
     p.add_argument("--no-bucket-table", action="store_true", help="do not print the per-bucket table")
-    p.add_argument("--device", default=None, help="device for --model (default: CUDA when present)")
+    add_model_options(p)
     p.add_argument("--write-submission", choices=("v1", "v2"), default=None,
                    help="also write a leaderboard archive: v2 = AV2 2024 (every 5th sweep, ego-removed "
                         "float16 flow), v1 = AV2 2023 three-way (eval-mask points, total flow)")
@@ -73,15 +75,15 @@ def run(args) -> int:
 def _settings(args) -> dict:
     return {"data": str(Path(args.data).resolve()), "predictions": args.predictions, "model": args.model,
             "flow_convention": args.flow_convention, "index": args.index, "mask": args.mask,
-            "protocol": args.protocol, "float16": bool(args.float16), "limit": args.limit}
+            "protocol": args.protocol, "float16": bool(args.float16), "limit": args.limit,
+            # only when given: state files of runs before this option stay resumable
+            **({"ego_precision": args.ego_precision} if args.ego_precision else {})}
 
 
 def _load_model(args):
     if args.model is None:
         return None
-    import deltaflow
-
-    return deltaflow.load(args.model, device=args.device)
+    return load_model(args, args.model)
 
 
 def _evaluate(args) -> int:

@@ -1,11 +1,19 @@
-"""``deltaflow info``: version, sparse backend, device, presets and models."""
+"""``deltaflow info``: version, sparse backend, device, models, and per preset its weights (a preset is a
+random initialisation) and the published reference checkpoint configuration it matches; with ``--model``,
+where a checkpoint's weights came from and the reference quirks in force."""
 from __future__ import annotations
 
 import platform
 
+# Models without learned weights: a preset is all they need.
+WEIGHTLESS = ("nsfp", "ego-motion")
+
 
 def register(sub) -> None:
-    p = sub.add_parser("info", help="show version, sparse-conv backend, device and presets")
+    p = sub.add_parser("info", help="show version, sparse-conv backend, device, presets and their weights")
+    p.add_argument("--model", default=None, metavar="CKPT",
+                   help="also load this checkpoint and show where its weights came from and its reference quirks")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.set_defaults(func=run)
 
 
@@ -13,9 +21,10 @@ def run(args) -> int:
     import torch
 
     import deltaflow
-    from deltaflow.config import list_presets
+    from deltaflow.config import list_presets, load_preset_dict
     from deltaflow.models.api import default_device
-    from deltaflow.models.registry import model_names
+    from deltaflow.models.published import published_matches
+    from deltaflow.models.registry import build_config, model_names
     from deltaflow.ops.backend import backend_name, spconv_available
 
     device = default_device()
@@ -26,5 +35,21 @@ def run(args) -> int:
     print(f"sparse    backend '{backend_name(device)}' on {device}; spconv "
           f"{'installed' if spconv_available() else 'not installed'}")
     print(f"models    {', '.join(model_names())}")
-    print(f"presets   {', '.join(list_presets())}")
+    print("presets   (weights: random initialisation; pass a checkpoint path to deltaflow.load for trained weights)")
+    for name in list_presets():
+        section = load_preset_dict(name).get("model")
+        if section is None:
+            continue
+        config = build_config(section)
+        matches = published_matches(config)
+        if matches:
+            note = "matches the published " + "; ".join(matches)
+        elif config.name in WEIGHTLESS:
+            note = "has no weights (nothing to load)"
+        else:
+            note = "no published reference checkpoint"
+        print(f"  {name:<28} {note}")
+    if args.model is not None:
+        model = deltaflow.load(args.model, device="cpu")
+        print(model.weights.report() if model.weights is not None else f"{args.model}: a preset (random initialisation)")
     return 0

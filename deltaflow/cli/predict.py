@@ -11,13 +11,15 @@ from pathlib import Path
 
 import numpy as np
 
+from deltaflow.cli.model_options import add_model_options, load_model
+
 
 def register(sub) -> None:
     p = sub.add_parser("predict", help="predict the flow of one sample (.npz of frames and poses)")
     p.add_argument("model", help="checkpoint file (.ckpt/.pt) or preset name")
     p.add_argument("input", type=Path, help=".npz with frame0..frameK, pose0..poseK (oldest → newest)")
     p.add_argument("-o", "--output", type=Path, required=True, help="output .npy of (N, 3) float32 flow")
-    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 … (default: CUDA when present)")
+    add_model_options(p)
     p.add_argument("--num-frames", type=int, default=None, help="override the model's num_frames")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.set_defaults(func=run)
@@ -42,11 +44,8 @@ def read_sample_npz(path: Path):
 
 
 def run(args) -> int:
-    import deltaflow
-
     frames, poses, ground = read_sample_npz(args.input)
-    overrides = {} if args.num_frames is None else {"num_frames": args.num_frames}
-    model = deltaflow.load(args.model, device=args.device, **overrides)
+    model = load_model(args, args.model, num_frames=args.num_frames)
     flow = model.predict(frames, poses, ground)
     out = args.output if args.output.suffix == ".npy" else args.output.with_suffix(".npy")
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -1,12 +1,19 @@
-"""``deltaflow.load``: a ready-to-predict model from a checkpoint path or a preset name."""
+"""``deltaflow.load``: a ready-to-predict model from a checkpoint path or a preset name.
+
+Weights are explicit, as in torchvision: a checkpoint path gives its trained weights (``model.weights``
+says where they came from and which reference quirks are in force); a preset name builds a random
+initialisation (``model.weights is None``) and says so in one log line.
+"""
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import torch
 
 from deltaflow.config import ConfigError, list_presets, load_preset_dict
 from deltaflow.models.checkpoint import (
+    Weights,
     config_with_overrides,
     load_state_strict,
     read_checkpoint,
@@ -14,9 +21,49 @@ from deltaflow.models.checkpoint import (
 )
 from deltaflow.models.registry import build_config, build_model
 
+log = logging.getLogger("deltaflow")
+
+REFERENCE_EGO_NOTE = ("ego motion in the reference's float32 arithmetic (ego_precision='reference'): its flow on "
+                      "every point, voxel assignments included")
+FLOAT64_EGO_NOTE = ("ego motion in float64 (ego_precision='float64'): differs from the reference's float32 by up to "
+                    "~3e-5 m, and a point that float32 puts in the neighbouring voxel gets a different residual; "
+                    "load with ego_precision='reference' to reproduce the reference on every point")
+
 
 def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def resolve_device(device: str | torch.device | None) -> torch.device:
+    """``device`` as a torch device that exists here, or a ValueError naming the devices that do."""
+    if device is None:
+        return default_device()
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as err:
+        raise ValueError(f"device {device!r} is not a device name ({err}); devices here: "
+                         f"{', '.join(available_devices())}") from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {str(device)!r}: this PyTorch has no usable CUDA device; devices here: "
+                             f"{', '.join(available_devices())}")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device {str(device)!r}: only {torch.cuda.device_count()} CUDA device(s); devices "
+                             f"here: {', '.join(available_devices())}")
+    elif dev.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        raise ValueError(f"device {str(device)!r} is not available; devices here: {', '.join(available_devices())}")
+    elif dev.type not in ("cpu", "cuda", "mps"):
+        raise ValueError(f"device {str(device)!r} is not supported; devices here: {', '.join(available_devices())}")
+    return dev
+
+
+def available_devices() -> list[str]:
+    out = ["cpu"]
+    if torch.cuda.is_available():
+        out += [f"cuda:{i}" for i in range(torch.cuda.device_count())]
+    if getattr(torch.backends, "mps", None) and torch.backends.mps.is_available():
+        out.append("mps")
+    return out
 
 
 def load(source: str | Path, device: str | torch.device | None = None, **overrides):
@@ -24,14 +71,21 @@ def load(source: str | Path, device: str | torch.device | None = None, **overrid
 
     ``source``: a checkpoint file (reference Lightning ``.ckpt``, deltaflow's trainer's ``.ckpt`` or
     deltaflow's own format) or a preset name (random initialisation). ``overrides`` replace model
-    config fields, e.g. ``num_frames=10``; they are validated like the config itself.
+    config fields, e.g. ``num_frames=10`` or ``ego_precision="reference"``; they are validated like the
+    config itself.
     """
+    dev = resolve_device(device)
     path = Path(source)
     if path.suffix in (".ckpt", ".pt", ".pth") or path.is_file():
-        config_dict, state, _kind = split_checkpoint(read_checkpoint(path), path)
-        config = build_config(config_with_overrides(config_dict, overrides))
+        contents = split_checkpoint(read_checkpoint(path), path)
+        config = build_config(config_with_overrides(contents.config, overrides))
         model = build_model(config)
-        load_state_strict(model, state, path)
+        load_state_strict(model, contents.state, path)
+        quirks = list(contents.quirks)
+        if contents.format == "reference" and hasattr(config, "ego_precision"):
+            quirks.append(REFERENCE_EGO_NOTE if config.ego_precision == "reference" else FLOAT64_EGO_NOTE)
+        model.weights = Weights(path, contents.format, contents.reference_model, contents.epoch, tuple(quirks))
+        log.info("%s", model.weights.report())
     else:
         if str(source) not in list_presets():
             raise ConfigError(f"{source!r} is neither a checkpoint file nor a preset; presets: "
@@ -41,4 +95,8 @@ def load(source: str | Path, device: str | torch.device | None = None, **overrid
             raise ConfigError(f"preset {source!r} has no model section")
         config = build_config(config_with_overrides(preset["model"], overrides))
         model = build_model(config)
-    return model.to(torch.device(device) if device is not None else default_device()).eval()
+        model.weights = None
+        if any(True for _ in model.parameters()):
+            log.warning("%s: random initialisation (model.weights is None); pass a checkpoint path for trained "
+                        "weights", source)
+    return model.to(dev).eval()

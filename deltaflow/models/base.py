@@ -15,6 +15,8 @@ class SceneFlowModel(nn.Module):
     """Base class. Subclasses set ``self.config`` (with ``num_frames``) and implement ``forward``."""
 
     config: object
+    # Provenance of the trained weights (deltaflow.models.checkpoint.Weights); None = random initialisation.
+    weights: object | None = None
     last_num_delta_voxels: int = 0
 
     @property
@@ -32,6 +34,10 @@ class SceneFlowModel(nn.Module):
     def forward(self, frames: Frames) -> FlowPrediction:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def remember(self, out: FlowPrediction) -> None:
+        """What ``predict`` keeps of its last call (``forward`` itself changes no state)."""
+        self.last_num_delta_voxels = int(out.num_delta_voxels)
+
     @torch.no_grad()
     def predict(self, frames, poses, ground_masks=None) -> np.ndarray:
         """Total flow (N_{t−1}, 3) float32 of ``frames[-2]`` moving it to time t, ego motion included.
@@ -48,7 +54,7 @@ class SceneFlowModel(nn.Module):
             out = self.forward(batch.to(self.device))
         finally:
             self.train(was_training)
-        self.last_num_delta_voxels = int(out.num_delta_voxels)
+        self.remember(out)
         flow = out.flow_total.float().cpu().numpy()
         bad = ~np.isfinite(np.asarray(frames[-2], dtype=np.float64)[:, :3]).all(axis=1)
         if bad.any():

@@ -7,6 +7,7 @@ mis-shaped key is reported by name and the load fails.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -21,12 +22,43 @@ FORMAT_VERSION = 1
 # sections) under this hyper-parameter: the argument name of ``SceneFlowModule.__init__``.
 LIGHTNING_CONFIG_KEY = "config"
 
-# Reference `decoder_option` → ours.
-_REFERENCE_DECODERS = {"default": "mlp", "deflow": "gru"}
 
 
 class CheckpointError(ValueError):
     """A checkpoint whose weights do not fit the model; the message lists the offending keys."""
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Where a model's trained weights came from: ``model.weights`` (None for a preset's random init)."""
+
+    path: Path
+    format: str                      # "reference" (OpenSceneFlow Lightning), "deltaflow", "deltaflow-lightning"
+    reference_model: str | None      # the reference's model name, for reference files
+    epoch: int | None
+    quirks: tuple[str, ...] = ()     # reference behaviours reproduced for these weights
+
+    def report(self) -> str:
+        """Multi-line load report: the file, its format and the reference quirks in force."""
+        what = {"reference": f"OpenSceneFlow reference checkpoint ({self.reference_model})",
+                "deltaflow": "deltaflow checkpoint",
+                "deltaflow-lightning": "deltaflow training checkpoint"}.get(self.format, self.format)
+        epoch = "" if self.epoch is None else f", epoch {self.epoch}"
+        lines = [f"weights: {self.path} ({what}{epoch})"]
+        if self.quirks:
+            lines.append("reference quirks in force:")
+            lines += [f"  - {q}" for q in self.quirks]
+        return "\n".join(lines)
+
+
+@dataclass
+class CheckpointContents:
+    config: dict[str, Any]            # our model-config dict
+    state: dict[str, torch.Tensor]    # model state dict without the Lightning prefix
+    format: str
+    reference_model: str | None = None
+    epoch: int | None = None
+    quirks: list[str] = field(default_factory=list)
 
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -49,68 +81,45 @@ def _plain(obj: Any) -> Any:
     return obj
 
 
-def reference_model_config(cfg: dict[str, Any], path: Path) -> dict[str, Any]:
-    """Our model-config dict from a reference ``hyper_parameters.cfg``."""
+def reference_model_config(cfg: dict[str, Any], path: Path, quirks: list[str]) -> tuple[str, dict[str, Any]]:
+    """(reference model name, our model-config dict) from a reference ``hyper_parameters.cfg``: the config
+    class registered under the reference's model name translates its ``model.target``
+    (``from_reference_target(target, cfg, quirks)``; ValueError = unusable)."""
+    from deltaflow.models.registry import config_class
+
     model = cfg.get("model") or {}
     target = dict(model.get("target") or {})
     name = str(model.get("name", "")).lower()
     if not target:
         raise CheckpointError(f"{path}: hyper_parameters.cfg.model.target is missing: cannot rebuild the model")
-    if name != "deltaflow":
-        return _other_reference_config(name, target, cfg, path)
-    out = {
-        "name": "deltaflow",
-        "voxel_size": target.get("voxel_size", cfg.get("voxel_size")),
-        "point_cloud_range": target.get("point_cloud_range", cfg.get("point_cloud_range")),
-        "num_frames": target.get("num_frames", cfg.get("num_frames", 2)),
-        "planes": target.get("planes", [16, 32, 64, 128, 256, 256, 128, 64, 32, 16]),
-        "num_layer": target.get("num_layer", [2] * 9),
-        "decay_factor": target.get("decay_factor", 1.0),
-    }
-    option = target.get("decoder_option", "default")
-    if option not in _REFERENCE_DECODERS:
-        raise CheckpointError(f"{path}: unknown reference decoder_option {option!r}")
-    out["decoder"] = _REFERENCE_DECODERS[option]
-    grid = target.get("grid_feature_size")
-    if grid is not None:
-        from deltaflow.models.config import GridConfig
-
-        ours = GridConfig(voxel_size=out["voxel_size"], point_cloud_range=out["point_cloud_range"]).grid_size
-        if tuple(grid) != tuple(ours):
-            raise CheckpointError(f"{path}: grid_feature_size {list(grid)} disagrees with range/voxel size "
-                                  f"(grid {list(ours)})")
-    return out
-
-
-def _other_reference_config(name: str, target: dict[str, Any], cfg: dict[str, Any], path: Path) -> dict[str, Any]:
-    """Baselines: the config class registered under the reference's model name translates its target
-    (``from_reference_target(target, cfg, path)`` → our model-config dict; ValueError = unusable)."""
-    from deltaflow.models.registry import config_class
-
     cls = config_class(name)
     if cls is None or not hasattr(cls, "from_reference_target"):
         raise CheckpointError(f"{path}: reference model {name!r} is not supported by this loader")
     try:
-        return cls.from_reference_target(target, cfg, path)
+        return name, cls.from_reference_target(target, cfg, quirks)
     except ValueError as err:
         raise CheckpointError(f"{path}: {err}") from None
 
 
-def split_checkpoint(raw: dict[str, Any], path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor], str]:
-    """(model config dict, model state dict without prefix, kind) of any supported checkpoint."""
+def split_checkpoint(raw: dict[str, Any], path: Path) -> CheckpointContents:
+    """Model config, weights and provenance of any supported checkpoint."""
     if FORMAT_KEY in raw:
-        return dict(raw["model_config"]), raw["state_dict"], "deltaflow"
+        return CheckpointContents(dict(raw["model_config"]), raw["state_dict"], "deltaflow")
     if "state_dict" not in raw:
         raise CheckpointError(f"{path}: no 'state_dict' entry: not a Lightning or deltaflow checkpoint")
     hp = _plain(raw.get("hyper_parameters") or {})
     state = {k[len("model."):]: v for k, v in raw["state_dict"].items() if k.startswith("model.")}
     if not state:
         raise CheckpointError(f"{path}: state_dict has no 'model.'-prefixed keys")
+    epoch = raw.get("epoch")
+    epoch = int(epoch) if isinstance(epoch, int) else None
     ours = _plain(hp.get(LIGHTNING_CONFIG_KEY))
     if isinstance(ours, dict) and isinstance(ours.get("model"), dict):
-        return dict(ours["model"]), state, "deltaflow-lightning"
+        return CheckpointContents(dict(ours["model"]), state, "deltaflow-lightning", epoch=epoch)
     if "cfg" in hp:
-        return reference_model_config(_plain(hp["cfg"]), path), state, "reference"
+        quirks: list[str] = []
+        name, config = reference_model_config(_plain(hp["cfg"]), path, quirks)
+        return CheckpointContents(config, state, "reference", name, epoch, quirks)
     raise CheckpointError(f"{path}: hyper_parameters has neither 'cfg' (reference) nor "
                           f"'{LIGHTNING_CONFIG_KEY}' (deltaflow): cannot tell which model it holds")
 

@@ -1,17 +1,31 @@
-"""Validated configuration of the ΔFlow network (SPEC §2)."""
+"""Configuration shared by the models; each model's own config sits with its model.
+
+``EgoCompensatedConfig``: how a model applies ego motion (every model moves frames into the ego frame of
+P_t). ``GridConfig``: the voxel grid of every voxel-based model.
+"""
 from __future__ import annotations
 
-from typing import ClassVar, Literal
+from typing import ClassVar
 
 from pydantic import Field, model_validator
 
 from deltaflow.config import StrictModel
-
-# Each of the 4 stride-2 levels halves the grid: every dimension must stay an integer.
-UNET_DOWNSAMPLE = 16
+from deltaflow.geometry import EgoPrecision
 
 
-class GridConfig(StrictModel):
+class EgoCompensatedConfig(StrictModel):
+    ego_precision: EgoPrecision = Field(
+        "float64",
+        description=(
+            "float64: ego motion computed and applied in float64 (exact; the default). reference: the "
+            "reference's float32 arithmetic in its order of operations (transform rounded to float32, "
+            "p @ R.T + t in float32), so that published weights give the reference's flow on every point, "
+            "including points that float64 puts in a neighbouring voxel"
+        ),
+    )
+
+
+class GridConfig(EgoCompensatedConfig):
     """Voxel grid shared by every voxel-based model: c = floor((p − min) / voxel), kept iff 0 ≤ c < grid."""
 
     voxel_size: tuple[float, float, float] = (0.2, 0.2, 0.2)
@@ -42,50 +56,5 @@ class GridConfig(StrictModel):
                 raise ValueError(
                     f"voxel_size {v:g} m gives {round(cells)} cell on {axis} over {h - l:g} m; the "
                     f"U-Net needs at least {fewest}: use a smaller voxel or a larger range"
-                )
-        return self
-
-
-class DeltaFlowConfig(GridConfig):
-    """ΔFlow (SPEC §2). Defaults = the reference's 'local' configuration."""
-
-    name: Literal["deltaflow"] = "deltaflow"
-    num_frames: int = Field(5, description="frames including P_t; N = num_frames − 1 history deltas")
-    decay_factor: float = Field(0.4, description="λ of Eq. 3")
-    planes: tuple[int, ...] = (16, 32, 64, 128, 256, 256, 128, 64, 32, 16)
-    num_layer: tuple[int, ...] = (2, 2, 2, 2, 2, 2, 2, 2, 2)
-    decoder: Literal["mlp", "gru"] = "mlp"
-    point_feature_dim: int = 16
-    allow_indivisible_grid: bool = Field(
-        False,
-        description=(
-            "accept grid axes not divisible by 16, as the reference does for its AV2 leaderboard grid "
-            "512×512×40: at a level whose size is odd, the stride-2 conv has no output for the last "
-            "slab of sites, which then get zero features back from the inverse conv (spconv's behaviour, "
-            "reproduced exactly so published weights give the published outputs)"
-        ),
-    )
-
-    @model_validator(mode="after")
-    def _check_model(self):
-        if self.num_frames < 2:
-            raise ValueError(f"num_frames must be ≥ 2 (P_t−1 and P_t), got {self.num_frames}")
-        if len(self.planes) != 10:
-            raise ValueError(f"planes must have 10 entries (input, 4 down, 4 up + output), got {len(self.planes)}")
-        if len(self.num_layer) != 9:
-            raise ValueError(f"num_layer must have 9 entries (4 down, 4 up stages + input), got {len(self.num_layer)}")
-        if self.planes[-1] != self.point_feature_dim:
-            raise ValueError(
-                f"planes[-1] ({self.planes[-1]}) must equal point_feature_dim ({self.point_feature_dim}): "
-                f"the decoder concatenates both"
-            )
-        for axis, n in zip("xyz", self.grid_size):
-            if n % UNET_DOWNSAMPLE and not self.allow_indivisible_grid:
-                raise ValueError(
-                    f"grid size on {axis} is {n}, not divisible by {UNET_DOWNSAMPLE}: the 4-level sparse U-Net "
-                    f"halves each axis 4 times and its inverse convs must land on the same voxels. "
-                    f"Choose point_cloud_range/voxel_size so that every axis has a multiple of 16 cells, or set "
-                    f"allow_indivisible_grid: true to reproduce the reference (which then drops the last "
-                    f"slab at deep levels)"
                 )
         return self

@@ -23,16 +23,18 @@ class DeFlowConfig(PillarConfig):
     num_iters: int = Field(4, ge=1, description="GRU refinement iterations of the decoder")
 
     @classmethod
-    def from_reference_target(cls, target: dict, cfg: dict, path=None) -> dict:
+    def from_reference_target(cls, target: dict, cfg: dict, quirks: list[str]) -> dict:
         """Our model dict from a reference ``cfg.model.target`` (``decoder_option: linear`` is FastFlow3D)."""
         option = target.get("decoder_option", "gru")
         if option == "linear":
             from deltaflow.models.fastflow3d import FastFlow3DConfig
 
-            return FastFlow3DConfig.from_reference_target(target, cfg, path)
+            quirks.append("DeFlow with decoder_option 'linear': the reference's FastFlow3D head")
+            return FastFlow3DConfig.from_reference_target(target, cfg, quirks)
         if option != "gru":
             raise ValueError(f"unknown reference DeFlow decoder_option {option!r} (expected gru or linear)")
-        return {"name": "deflow", **cls.reference_grid(target, cfg), "num_iters": int(target.get("num_iters", 4))}
+        return {"name": "deflow", **cls.reference_grid(target, cfg, quirks),
+                "num_iters": int(target.get("num_iters", 4))}
 
 
 class ConvGRUDecoder(nn.Module):

@@ -1,89 +1,110 @@
 """ΔFlow (Zhang et al., "DeltaFlow: An Efficient Multi-frame Scene Flow Estimation Method", NeurIPS 2025).
 
-Frames P_{t−N} … P_t are moved into the ego frame of P_t (float64 transforms, each directly as
-inv(pose_t)·pose_{t−n}); every frame is voxelized and gets per-point and per-voxel features; the Δ
+Frames P_{t−N} … P_t are moved into the ego frame of P_t (each directly as inv(pose_t)·pose_{t−n};
+float64, or the reference's float32 arithmetic with ``ego_precision: reference``); every frame is voxelized and gets per-point and per-voxel features; the Δ
 scheme (deltaflow/ops/delta.py) folds all frames into one sparse tensor of constant feature size; a
 sparse MinkUNet processes it; each point of P_{t−1} gathers its voxel's output and a point decoder
 predicts the residual flow. Ground points, points outside the grid and non-finite points get ego flow.
 """
 from __future__ import annotations
 
-from collections.abc import Iterator
+from typing import Any, Literal
 
 import torch
-from torch import nn
+from pydantic import Field, model_validator
 
 from deltaflow.data.batch import FlowPrediction, Frames
 from deltaflow.models.base import SceneFlowModel
-from deltaflow.models.config import DeltaFlowConfig
+from deltaflow.models.config import GridConfig
 from deltaflow.models.decoders import GRUDecoder, MLPDecoder
 from deltaflow.models.minkunet import MinkUNet
 from deltaflow.models.registry import register
+from deltaflow.models.residual_flow import PointVoxelEncoder, frames_in_latest_ego, residual_flow_prediction
 from deltaflow.ops.delta import sparse_delta
-from deltaflow.ops.point_features import PointFeatureNet
 from deltaflow.ops.sparse_tensor import SparseTensor
-from deltaflow.ops.voxelize import coords_from_keys, features_at_points, voxelize
+from deltaflow.ops.voxelize import coords_from_keys, features_at_points
+
+# Each of the 4 stride-2 levels halves the grid: every dimension must stay an integer.
+UNET_DOWNSAMPLE = 16
 
 
-def transform_by_sample(points: torch.Tensor, offsets: torch.Tensor, T: torch.Tensor,
-                        displacement: bool = False) -> torch.Tensor:
-    """Apply T[b] (B, 4, 4) float64 to the rows of sample b (``T·p``, or ``T·p − p`` with
-    ``displacement``); float64 arithmetic, float32 result."""
-    out = torch.empty_like(points, dtype=torch.float32)
-    bounds = offsets.tolist()
-    for b in range(len(bounds) - 1):  # one GEMM per sample, no per-point matrices
-        lo, hi = bounds[b], bounds[b + 1]
-        if hi > lo:
-            p = points[lo:hi].to(torch.float64)
-            q = torch.matmul(p, T[b, :3, :3].T).add_(T[b, :3, 3])  # same bits as addmm, twice as fast on CPU
-            out[lo:hi] = q.sub_(p) if displacement else q
-    return out
+class DeltaFlowConfig(GridConfig):
+    """ΔFlow (SPEC §2). Defaults = the reference's 'local' configuration."""
 
+    name: Literal["deltaflow"] = "deltaflow"
+    num_frames: int = Field(5, description="frames including P_t; N = num_frames − 1 history deltas")
+    decay_factor: float = Field(0.4, description="λ of Eq. 3")
+    planes: tuple[int, ...] = (16, 32, 64, 128, 256, 256, 128, 64, 32, 16)
+    num_layer: tuple[int, ...] = (2, 2, 2, 2, 2, 2, 2, 2, 2)
+    decoder: Literal["mlp", "gru"] = "mlp"
+    point_feature_dim: int = 16
+    allow_indivisible_grid: bool = Field(
+        False,
+        description=(
+            "accept grid axes not divisible by 16, as the reference does for its AV2 leaderboard grid "
+            "512×512×40: at a level whose size is odd, the stride-2 conv has no output for the last "
+            "slab of sites, which then get zero features back from the inverse conv (spconv's behaviour, "
+            "reproduced exactly so published weights give the published outputs)"
+        ),
+    )
 
-def frames_in_latest_ego(frames: Frames) -> tuple[list[torch.Tensor], torch.Tensor]:
-    """Every frame's points in the ego frame of P_t (float32 out, float64 arithmetic) and, per sample,
-    ``ego_t_SE3_ego_f`` (B, F, 4, 4) float64. P_t itself is used as given (as the reference does), not
-    moved by inv(pose_t)·pose_t, which is the identity only up to rounding."""
-    poses = frames.poses.to(torch.float64)
-    rel = torch.linalg.inv(poses[:, -1])[:, None] @ poses    # (B, F, 4, 4): direct, not chained
-    rel[:, -1] = torch.eye(4, dtype=torch.float64, device=rel.device)
-    moved = [transform_by_sample(pts, frames.offsets[f], rel[:, f]) for f, pts in enumerate(frames.points[:-1])]
-    return moved + [frames.points[-1].to(torch.float32)], rel
+    @model_validator(mode="after")
+    def _check_model(self):
+        if self.num_frames < 2:
+            raise ValueError(f"num_frames must be ≥ 2 (P_t−1 and P_t), got {self.num_frames}")
+        if len(self.planes) != 10:
+            raise ValueError(f"planes must have 10 entries (input, 4 down, 4 up + output), got {len(self.planes)}")
+        if len(self.num_layer) != 9:
+            raise ValueError(f"num_layer must have 9 entries (4 down, 4 up stages + input), got {len(self.num_layer)}")
+        if self.planes[-1] != self.point_feature_dim:
+            raise ValueError(
+                f"planes[-1] ({self.planes[-1]}) must equal point_feature_dim ({self.point_feature_dim}): "
+                f"the decoder concatenates both"
+            )
+        for axis, n in zip("xyz", self.grid_size):
+            if n % UNET_DOWNSAMPLE and not self.allow_indivisible_grid:
+                raise ValueError(
+                    f"grid size on {axis} is {n}, not divisible by {UNET_DOWNSAMPLE}: the 4-level sparse U-Net "
+                    f"halves each axis 4 times and its inverse convs must land on the same voxels. "
+                    f"Choose point_cloud_range/voxel_size so that every axis has a multiple of 16 cells, or set "
+                    f"allow_indivisible_grid: true to reproduce the reference (which then drops the last "
+                    f"slab at deep levels)"
+                )
+        return self
 
-
-class PointVoxelEncoder(nn.Module):
-    """Voxelize one frame of a batch and compute point + voxel features (reference ``pc2voxel``)."""
-
-    def __init__(self, config):
-        super().__init__()
-        self.voxel_size = tuple(config.voxel_size)
-        self.point_cloud_range = tuple(config.point_cloud_range)
-        self.grid_size = config.grid_size
-        self.feature_net = PointFeatureNet(config.point_feature_dim)
-
-    def forward(self, points: torch.Tensor, batch_index: torch.Tensor | None, exclude: torch.Tensor | None,
-                folded: tuple[torch.Tensor, torch.Tensor] | None = None):
-        """One frame; ``batch_index`` (N,) the sample of each point (None: a single sample)."""
-        if exclude is not None and bool(exclude.any()):
-            idx = torch.nonzero(~exclude).squeeze(1)
-            points = points.index_select(0, idx)
-            batch_index = None if batch_index is None else batch_index.index_select(0, idx)
-        else:
-            idx = None
-        vox = voxelize(points, batch_index, self.voxel_size, self.point_cloud_range, self.grid_size)
-        kept_rows = vox.kept_rows if idx is None else idx[vox.kept_rows]
-        point_feats, voxel_feats = self.feature_net.encode(points.index_select(0, vox.kept_rows), vox,
-                                                           self.voxel_size, self.point_cloud_range[:3], folded)
-        return vox, kept_rows, point_feats, voxel_feats
-
-    def encode_frames(self, moved: list[torch.Tensor], frames: Frames) -> Iterator[tuple]:
-        """``forward`` of each frame (oldest → newest) of ``frames``, whose points ``moved`` are already
-        in the ego frame of P_t; each frame's ground mask, if any, excludes its points. A generator, so
-        a caller keeps only what it needs of each frame (not every frame's point features)."""
-        folded = None if self.training else self.feature_net.folded_encoder()  # once, not per frame
-        for f, pts in enumerate(moved):
-            exclude = None if frames.ground_mask is None else frames.ground_mask[f]
-            yield self(pts, frames.batch_index(f) if frames.batch_size > 1 else None, exclude, folded)
+    @classmethod
+    def from_reference_target(cls, target: dict[str, Any], cfg: dict[str, Any], quirks: list[str]) -> dict[str, Any]:
+        """Our model-config dict from a reference ``cfg.model.target`` (``src.models.DeltaFlow``) and its run
+        cfg; notes on reference behaviours reproduced for these weights are appended to ``quirks``."""
+        out = {
+            "name": "deltaflow",
+            # Fallbacks: the run config, then the reference constructor's defaults.
+            "voxel_size": target.get("voxel_size", cfg.get("voxel_size", [0.2, 0.2, 0.2])),
+            "point_cloud_range": target.get("point_cloud_range",
+                                            cfg.get("point_cloud_range", [-51.2, -51.2, -2.2, 51.2, 51.2, 4.2])),
+            "num_frames": target.get("num_frames", cfg.get("num_frames", 2)),
+            "planes": target.get("planes", [16, 32, 64, 128, 256, 256, 128, 64, 32, 16]),
+            "num_layer": target.get("num_layer", [2] * 9),
+            "decay_factor": target.get("decay_factor", 1.0),
+        }
+        option = str(target.get("decoder_option", "default"))
+        out["decoder"] = "gru" if option == "deflow" else "mlp"
+        if option not in ("default", "deflow"):
+            quirks.append(f"decoder_option {option!r}: the reference builds its MLP head (Point_head) for every "
+                          f"option but 'deflow', and so does this loader")
+        ours = GridConfig(voxel_size=out["voxel_size"], point_cloud_range=out["point_cloud_range"]).grid_size
+        grid = target.get("grid_feature_size")
+        if grid is not None and tuple(int(g) for g in grid) != tuple(ours):
+            raise ValueError(f"grid_feature_size {list(grid)} disagrees with range/voxel size (grid {list(ours)}): "
+                             f"the reference model would index outside its own sparse tensor")
+        odd = [axis for axis, n in zip("xyz", ours) if n % UNET_DOWNSAMPLE]
+        if odd:
+            out["allow_indivisible_grid"] = True
+            quirks.append(
+                f"grid {'×'.join(map(str, ours))}: {', '.join(odd)} not divisible by {UNET_DOWNSAMPLE}; reproduced with "
+                f"the reference's (spconv's) rule: at a level of odd size the stride-2 conv has no output for the "
+                f"last slab of sites, which get zero features back from the inverse conv")
+        return out
 
 
 class DeltaFlow(SceneFlowModel):
@@ -91,7 +112,7 @@ class DeltaFlow(SceneFlowModel):
         super().__init__()
         self.config = config or DeltaFlowConfig()
         c = self.config
-        self.pc2voxel = PointVoxelEncoder(c)
+        self.pc2voxel = PointVoxelEncoder(c.voxel_size, c.point_cloud_range, c.grid_size, c.point_feature_dim)
         self.backbone = MinkUNet(c.planes, c.num_layer)
         decoder_cls = MLPDecoder if c.decoder == "mlp" else GRUDecoder
         self.flowdecoder = decoder_cls(voxel_dim=c.planes[-1], point_dim=c.point_feature_dim)
@@ -100,8 +121,7 @@ class DeltaFlow(SceneFlowModel):
         c = self.config
         if frames.num_frames != c.num_frames:
             raise ValueError(f"batch has {frames.num_frames} frames, model expects num_frames={c.num_frames}")
-        moved, rel = frames_in_latest_ego(frames)
-        B = frames.batch_size
+        moved, rel = frames_in_latest_ego(frames, c.ego_precision)
         grid = c.grid_size
         keys, vfeats = [], []
         for f, (vox, rows, pfeat, vfeat) in enumerate(self.pc2voxel.encode_frames(moved, frames)):
@@ -110,34 +130,19 @@ class DeltaFlow(SceneFlowModel):
             if f == c.num_frames - 2:
                 vox0, rows0, pfeat0 = vox, rows, pfeat
         union_keys, delta_feats = sparse_delta(keys, vfeats, c.decay_factor)
-
-        pts0 = frames.points[-2]
-        flow_ego = transform_by_sample(pts0, frames.offsets[-2], rel[:, -2], displacement=True)
-        residual = torch.zeros_like(flow_ego)
-        in_range = torch.zeros(len(pts0), dtype=torch.bool, device=pts0.device)
-        extras: dict[str, torch.Tensor] = {}
-        if union_keys.numel() and rows0.numel():
-            x = SparseTensor(delta_feats, coords_from_keys(union_keys, grid), grid, B)
-            y = self.backbone(x)
-            out_keys = y.keys
-            v2p = features_at_points(out_keys, y.features, vox0)  # the union holds every frame's voxels
-            residual = residual.index_put((rows0,), self.flowdecoder(v2p, pfeat0))
-            in_range[rows0] = True
-            extras = {"delta_keys": union_keys, "delta_features": delta_feats,
-                      "point_features": pfeat0, "point_rows": rows0,  # features of P_{t−1}'s rows, voxel by voxel
-                      "backbone_keys": out_keys, "backbone_features": y.features,
-                      # (pairs, C_in, C_out) of every backbone conv, for FLOP accounting
-                      "conv_pairs": torch.tensor(x.cache.pair_log, dtype=torch.int64)}
-        self.last_num_delta_voxels = int(union_keys.numel())
-        return FlowPrediction(
-            flow_total=flow_ego + residual,
-            flow_ego=flow_ego,
-            flow_residual=residual,
-            offsets=frames.offsets[-2],
-            in_range=in_range,
-            num_delta_voxels=int(union_keys.numel()),
-            extras=extras,
-        )
+        if not (union_keys.numel() and rows0.numel()):
+            return residual_flow_prediction(frames, rel, c.ego_precision, None, None, union_keys.numel())
+        x = SparseTensor(delta_feats, coords_from_keys(union_keys, grid), grid, frames.batch_size)
+        y = self.backbone(x)
+        out_keys = y.keys
+        v2p = features_at_points(out_keys, y.features, vox0)  # the union holds every frame's voxels
+        extras = {"delta_keys": union_keys, "delta_features": delta_feats,
+                  "point_features": pfeat0, "point_rows": rows0,  # features of P_{t−1}'s rows, voxel by voxel
+                  "backbone_keys": out_keys, "backbone_features": y.features,
+                  # (pairs, C_in, C_out) of every backbone conv, for FLOP accounting
+                  "conv_pairs": torch.tensor(x.cache.pair_log, dtype=torch.int64)}
+        return residual_flow_prediction(frames, rel, c.ego_precision, rows0, self.flowdecoder(v2p, pfeat0),
+                                        union_keys.numel(), extras)
 
 
 register("deltaflow", DeltaFlowConfig, DeltaFlow)

@@ -20,8 +20,8 @@ class FastFlow3DConfig(PillarConfig):
     name: Literal["fastflow3d"] = "fastflow3d"
 
     @classmethod
-    def from_reference_target(cls, target: dict, cfg: dict, path=None) -> dict:
-        return {"name": "fastflow3d", **cls.reference_grid(target, cfg)}
+    def from_reference_target(cls, target: dict, cfg: dict, quirks: list[str]) -> dict:
+        return {"name": "fastflow3d", **cls.reference_grid(target, cfg, quirks)}
 
 
 class LinearDecoder(nn.Module):

@@ -1,7 +1,7 @@
 """Flow4D (Kim et al., "Flow4D: Leveraging 4D Voxel Network for LiDAR Scene Flow Estimation", RA-L 2025).
 
 The multi-frame design ΔFlow is compared with (SPEC §2): frames P_{t−N} … P_t are moved into the ego
-frame of P_t (the same float64 ego compensation and point encoder as ΔFlow); every frame's voxels are
+frame of P_t (the same ego compensation and point encoder as ΔFlow); every frame's voxels are
 stacked on a fourth, temporal sparse axis — time index 0 = the oldest frame … F−1 = P_t, in numeric
 order (the reference sorts ``pch*`` keys as strings, which misorders ≥ 12 frames); the 4D backbone
 (deltaflow/models/flow4d_blocks.py) runs on all F × V sites; the 3D slice of frame t−1 is taken out and
@@ -20,9 +20,9 @@ from deltaflow.data.batch import FlowPrediction, Frames
 from deltaflow.models.base import SceneFlowModel
 from deltaflow.models.config import GridConfig
 from deltaflow.models.decoders import MLPDecoder
-from deltaflow.models.deltaflow import PointVoxelEncoder, frames_in_latest_ego, transform_by_sample
 from deltaflow.models.flow4d_blocks import Network4D
 from deltaflow.models.registry import register
+from deltaflow.models.residual_flow import PointVoxelEncoder, frames_in_latest_ego, residual_flow_prediction
 from deltaflow.ops.sparse_tensor import SparseTensor
 from deltaflow.ops.voxelize import features_at_points, linear_keys
 
@@ -55,7 +55,7 @@ class Flow4DConfig(GridConfig):
         return self
 
     @classmethod
-    def from_reference_target(cls, target: dict[str, Any], cfg: dict[str, Any], path) -> dict[str, Any]:
+    def from_reference_target(cls, target: dict[str, Any], cfg: dict[str, Any], quirks: list[str]) -> dict[str, Any]:
         """Our model-config dict from a reference ``cfg.model.target`` (``src.models.Flow4D``) and its run cfg."""
         out = {
             "name": "flow4d",
@@ -66,7 +66,11 @@ class Flow4DConfig(GridConfig):
         }
         ours = GridConfig(voxel_size=out["voxel_size"], point_cloud_range=out["point_cloud_range"]).grid_size
         # The reference sizes its sparse tensor by grid_feature_size (default 512×512×32) whatever the range.
-        grid = tuple(target.get("grid_feature_size") or REFERENCE_GRID)
+        given = target.get("grid_feature_size")
+        grid = tuple(int(g) for g in given) if given else REFERENCE_GRID
+        if not given:
+            quirks.append(f"grid_feature_size absent: the reference constructor's default "
+                          f"{'×'.join(map(str, REFERENCE_GRID))} applies")
         if grid != tuple(ours):
             raise ValueError(f"grid_feature_size {list(grid)} disagrees with range/voxel size (grid {list(ours)}): "
                              f"the reference model would index outside its own sparse tensor")
@@ -78,7 +82,7 @@ class Flow4D(SceneFlowModel):
         super().__init__()
         self.config = config or Flow4DConfig()
         c = self.config
-        self.embedder_4D = PointVoxelEncoder(c)
+        self.embedder_4D = PointVoxelEncoder(c.voxel_size, c.point_cloud_range, c.grid_size, c.point_feature_dim)
         self.network_4D = Network4D(c.point_feature_dim, c.point_feature_dim, c.model_size)
         self.pointhead_3D = MLPDecoder(voxel_dim=c.point_feature_dim, point_dim=c.point_feature_dim)
 
@@ -87,7 +91,7 @@ class Flow4D(SceneFlowModel):
         F = c.num_frames
         if frames.num_frames != F:
             raise ValueError(f"batch has {frames.num_frames} frames, model expects num_frames={F}")
-        moved, rel = frames_in_latest_ego(frames)
+        moved, rel = frames_in_latest_ego(frames, c.ego_precision)
         coords, feats = [], []
         for f, (vox, rows, pfeat, vfeat) in enumerate(self.embedder_4D.encode_frames(moved, frames)):
             # f is the time index: 0 = oldest … F − 1 = P_t
@@ -97,36 +101,23 @@ class Flow4D(SceneFlowModel):
             if f == F - 2:
                 vox0, rows0, pfeat0 = vox, rows, pfeat
         coords_4d = torch.cat(coords)
-
-        pts0 = frames.points[-2]
-        flow_ego = transform_by_sample(pts0, frames.offsets[-2], rel[:, -2], displacement=True)
-        residual = torch.zeros_like(flow_ego)
-        in_range = torch.zeros(len(pts0), dtype=torch.bool, device=pts0.device)
-        extras: dict[str, torch.Tensor] = {"coords_4d": coords_4d}
-        if rows0.numel():
-            grid = c.grid_size
-            x = SparseTensor(torch.cat(feats), coords_4d, (*grid, F), frames.batch_size)
-            y = self.network_4D(x)
-            # The 3D slice of P_{t−1} (reference ``Seperate_to_3D``); rows matched by voxel key, not position.
-            slice_rows = torch.nonzero(y.coords[:, -1] == F - 2).squeeze(1)
-            v2p = features_at_points(linear_keys(y.coords[slice_rows, :-1], grid), y.features[slice_rows], vox0)
-            residual = residual.index_put((rows0,), self.pointhead_3D(v2p, pfeat0))
-            in_range[rows0] = True
-            extras.update({"point_features": pfeat0, "point_rows": rows0,
-                           "backbone_coords": y.coords, "backbone_features": y.features,
-                           # (pairs, C_in, C_out) of every backbone conv, for FLOP accounting
-                           "conv_pairs": torch.tensor(x.cache.pair_log, dtype=torch.int64)})
         # Flow4D's active set is every frame's voxels: F × V sites on the 4D grid (reported like ΔFlow's Δ voxels).
-        self.last_num_delta_voxels = int(coords_4d.shape[0])
-        return FlowPrediction(
-            flow_total=flow_ego + residual,
-            flow_ego=flow_ego,
-            flow_residual=residual,
-            offsets=frames.offsets[-2],
-            in_range=in_range,
-            num_delta_voxels=int(coords_4d.shape[0]),
-            extras=extras,
-        )
+        num_sites = coords_4d.shape[0]
+        extras: dict[str, torch.Tensor] = {"coords_4d": coords_4d}
+        if not rows0.numel():
+            return residual_flow_prediction(frames, rel, c.ego_precision, None, None, num_sites, extras)
+        grid = c.grid_size
+        x = SparseTensor(torch.cat(feats), coords_4d, (*grid, F), frames.batch_size)
+        y = self.network_4D(x)
+        # The 3D slice of P_{t−1} (reference ``Seperate_to_3D``); rows matched by voxel key, not position.
+        slice_rows = torch.nonzero(y.coords[:, -1] == F - 2).squeeze(1)
+        v2p = features_at_points(linear_keys(y.coords[slice_rows, :-1], grid), y.features[slice_rows], vox0)
+        extras.update({"point_features": pfeat0, "point_rows": rows0,
+                       "backbone_coords": y.coords, "backbone_features": y.features,
+                       # (pairs, C_in, C_out) of every backbone conv, for FLOP accounting
+                       "conv_pairs": torch.tensor(x.cache.pair_log, dtype=torch.int64)})
+        return residual_flow_prediction(frames, rel, c.ego_precision, rows0, self.pointhead_3D(v2p, pfeat0),
+                                        num_sites, extras)
 
 
 register("flow4d", Flow4DConfig, Flow4D)

@@ -1,6 +1,6 @@
 """Neural Scene Flow Prior (Li et al., NeurIPS 2021), as run by the OpenSceneFlow reference.
 
-No training: for every sample, P_t−1 is moved into the ego frame of P_t (float64), and a fresh MLP
+No training: for every sample, P_t−1 is moved into the ego frame of P_t, and a fresh MLP
 prior f (3 → 128 ×8 → 3, ReLU) plus a backward MLP g are fitted to that one pair by Adam (lr 8e-3,
 ≤ 5000 iterations, early stop when the loss has not dropped by ``min_delta`` for 30 iterations):
 
@@ -25,16 +25,16 @@ from pydantic import Field, model_validator
 from torch import nn
 from tqdm.auto import tqdm
 
-from deltaflow.config import StrictModel
 from deltaflow.data.batch import FlowPrediction, Frames
 from deltaflow.models.base import SceneFlowModel
-from deltaflow.models.deltaflow import frames_in_latest_ego, transform_by_sample
+from deltaflow.models.config import EgoCompensatedConfig
 from deltaflow.models.registry import register
+from deltaflow.models.residual_flow import frames_in_latest_ego, residual_flow_prediction
 
 CDIST_CHUNK_ELEMENTS = 1 << 24   # distance-matrix entries per cdist chunk (64 MiB in float32)
 
 
-class NSFPConfig(StrictModel):
+class NSFPConfig(EgoCompensatedConfig):
     """Defaults = the reference's NSFP (SPEC §2)."""
 
     name: Literal["nsfp"] = "nsfp"
@@ -128,7 +128,11 @@ class NSFP(SceneFlowModel):
         self.config = config or NSFPConfig()
         # No learned weights; the buffer carries the device that `load(..., device=)` chose.
         self.register_buffer("_device_anchor", torch.zeros(0), persistent=False)
-        self.last_report: list[dict] = []
+        self.last_report: list[dict] = []   # per sample of the last predict(); forward() leaves it alone
+
+    def remember(self, out: FlowPrediction) -> None:
+        super().remember(out)
+        self.last_report = optimisation_report(out)
 
     def in_range(self, points: torch.Tensor) -> torch.Tensor:
         r = torch.tensor(self.config.point_cloud_range, dtype=points.dtype, device=points.device)
@@ -137,41 +141,39 @@ class NSFP(SceneFlowModel):
     def forward(self, frames: Frames) -> FlowPrediction:
         if frames.num_frames != 2:
             raise ValueError(f"batch has {frames.num_frames} frames; nsfp takes exactly 2 (P_t−1, P_t)")
-        moved, rel = frames_in_latest_ego(frames)
-        pts0 = frames.points[0]
-        flow_ego = transform_by_sample(pts0, frames.offsets[0], rel[:, 0], displacement=True)
-        residual = torch.zeros_like(flow_ego)
+        moved, rel = frames_in_latest_ego(frames, self.config.ego_precision)
         used = []
         for f in (0, 1):
             keep = self.in_range(moved[f]) & torch.isfinite(moved[f]).all(dim=1)
             if frames.ground_mask is not None:
                 keep &= ~frames.ground_mask[f]
             used.append(keep)
-        self.last_report = []
+        reports, rows, residuals = [], [], []
         off0, off1 = frames.offsets[0].tolist(), frames.offsets[1].tolist()
         for b in range(frames.batch_size):   # one optimisation per sample: the method itself
             rows0 = off0[b] + torch.nonzero(used[0][off0[b]:off0[b + 1]]).squeeze(1)
             p1 = moved[1][off1[b]:off1[b + 1]][used[1][off1[b]:off1[b + 1]]]
             if len(rows0) == 0 or len(p1) == 0:
-                self.last_report.append({"sample": b, "iterations": 0, "best_loss": float("nan"),
-                                         "stopped_early": False, "seconds": 0.0,
-                                         "points": (len(rows0), len(p1))})
-                used[0][rows0] = False
+                reports.append({"iterations": 0, "best_loss": float("nan"), "stopped_early": False,
+                                "seconds": 0.0, "points": (len(rows0), len(p1))})
                 continue
-            residual[rows0] = self.fit_and_predict(moved[0][rows0], p1, b)
-        return FlowPrediction(
-            flow_total=flow_ego + residual,
-            flow_ego=flow_ego,
-            flow_residual=residual,
-            offsets=frames.offsets[0],
-            in_range=used[0],
-            num_delta_voxels=0,
-            extras={"nsfp_iterations": torch.tensor([r["iterations"] for r in self.last_report]),
-                    "nsfp_loss": torch.tensor([r["best_loss"] for r in self.last_report])},
-        )
+            flow, report = self.fit_and_predict(moved[0][rows0], p1, b)
+            rows.append(rows0)
+            residuals.append(flow)
+            reports.append(report)
+        extras = {"nsfp_iterations": torch.tensor([r["iterations"] for r in reports]),
+                  "nsfp_loss": torch.tensor([r["best_loss"] for r in reports], dtype=torch.float64),
+                  "nsfp_stopped_early": torch.tensor([r["stopped_early"] for r in reports], dtype=torch.bool),
+                  "nsfp_seconds": torch.tensor([r["seconds"] for r in reports], dtype=torch.float64),
+                  "nsfp_points": torch.tensor([r["points"] for r in reports], dtype=torch.int64).view(-1, 2)}
+        if not rows:
+            return residual_flow_prediction(frames, rel, self.config.ego_precision, None, None, 0, extras)
+        return residual_flow_prediction(frames, rel, self.config.ego_precision, torch.cat(rows), torch.cat(residuals),
+                                        0, extras)
 
-    def fit_and_predict(self, p0: torch.Tensor, p1: torch.Tensor, sample: int) -> torch.Tensor:
-        """Fit the prior to (p0 → p1), both in the ego frame of P_t; its residual flow at every p0 point."""
+    def fit_and_predict(self, p0: torch.Tensor, p1: torch.Tensor, sample: int) -> tuple[torch.Tensor, dict]:
+        """Fit the prior to (p0 → p1), both in the ego frame of P_t: its residual flow at every p0 point and
+        the optimisation's report (iterations, best loss, early stop, seconds, points fitted)."""
         c = self.config
         method = c.nearest if c.nearest != "auto" else ("cdist" if p0.is_cuda else "kdtree")
         start = time.perf_counter()
@@ -214,10 +216,16 @@ class NSFP(SceneFlowModel):
             net.load_state_dict(best_state)
             with torch.no_grad():
                 flow = net(p0)
-        self.last_report.append({"sample": sample, "iterations": it, "best_loss": best_loss,
-                                 "stopped_early": stopped, "seconds": time.perf_counter() - start,
-                                 "points": (len(fit0), len(fit1))})
-        return flow.detach()
+        return flow.detach(), {"iterations": it, "best_loss": best_loss, "stopped_early": stopped,
+                               "seconds": time.perf_counter() - start, "points": (len(fit0), len(fit1))}
+
+
+def optimisation_report(out: FlowPrediction) -> list[dict]:
+    """Per sample of an NSFP prediction: iterations, best loss, early stop, seconds and points fitted."""
+    e = out.extras
+    return [{"sample": b, "iterations": int(e["nsfp_iterations"][b]), "best_loss": float(e["nsfp_loss"][b]),
+             "stopped_early": bool(e["nsfp_stopped_early"][b]), "seconds": float(e["nsfp_seconds"][b]),
+             "points": tuple(int(v) for v in e["nsfp_points"][b])} for b in range(len(e["nsfp_iterations"]))]
 
 
 register("nsfp", NSFPConfig, NSFP)

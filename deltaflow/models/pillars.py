@@ -1,6 +1,6 @@
 """Two-frame pillar models (FastFlow3D, DeFlow): shared config, pillar encoder and forward pass.
 
-Both frames are moved into the ego frame of P_t (float64, as ΔFlow does); each frame is voxelized
+Both frames are moved into the ego frame of P_t (deltaflow/models/residual_flow.py, as for ΔFlow); each frame is voxelized
 with one voxel spanning the whole z range (a pillar) by the shared voxelizer and point-feature net
 (reference ``embedder``: Linear(9→32) → BN → ReLU, pillar feature = mean). Pillar features are
 scattered into the B×C×H×W pseudo-image these methods define (H = y cells, W = x cells, the
@@ -10,7 +10,6 @@ the U-Net output (64)] and its offset from the pillar centre (3); a head predict
 """
 from __future__ import annotations
 
-from types import SimpleNamespace
 from typing import ClassVar
 
 import torch
@@ -20,7 +19,7 @@ from torch import nn
 from deltaflow.data.batch import FlowPrediction, Frames
 from deltaflow.models.base import SceneFlowModel
 from deltaflow.models.config import GridConfig
-from deltaflow.models.deltaflow import PointVoxelEncoder, frames_in_latest_ego, transform_by_sample
+from deltaflow.models.residual_flow import PointVoxelEncoder, frames_in_latest_ego, residual_flow_prediction
 from deltaflow.models.unet2d import UNET2D_DOWNSAMPLE, FastFlow3DUNet
 
 PILLAR_CHANNELS = 32      # reference DynamicEmbedder(feat_channels=32); the U-Net expects 32
@@ -52,20 +51,41 @@ class PillarConfig(GridConfig):
         return self
 
     @classmethod
-    def reference_grid(cls, target: dict, cfg: dict) -> dict:
+    def reference_grid(cls, target: dict, cfg: dict, quirks: list[str]) -> dict:
         """voxel_size / point_cloud_range of a reference ``cfg.model.target`` (falling back to the
-        top-level cfg, then to our defaults, which are the reference constructor's)."""
+        top-level cfg, then to our defaults, which are the reference constructor's).
+
+        ``grid_feature_size`` comes in two forms: the constructor's two entries, the pseudo-image as
+        (rows = y, columns = x), and the three that the reference trainer writes for every model, cells
+        per axis (x, y, z) — ``[512, 512, 1]`` for pillars."""
         out = {}
         for key in ("voxel_size", "point_cloud_range"):
             value = target.get(key, cfg.get(key))
             if value is not None:
                 out[key] = list(value)
         grid = target.get("grid_feature_size")
-        if grid is not None:
-            nx, ny, _ = cls.model_validate(out).grid_size
-            ours = (ny, nx)   # the reference lists the pseudo-image as (rows = y, columns = x)
-            if tuple(grid) != ours:
-                raise ValueError(f"grid_feature_size {list(grid)} disagrees with range/voxel size (grid {list(ours)})")
+        if grid is None:
+            return out
+        grid = tuple(int(g) for g in grid)
+        nx, ny, nz = cls.model_validate(out).grid_size
+        if len(grid) == 2:
+            if grid != (ny, nx):
+                raise ValueError(f"grid_feature_size {list(grid)} disagrees with range/voxel size "
+                                 f"(pseudo-image {ny}×{nx}, rows = y)")
+        elif len(grid) == 3:
+            if grid != (nx, ny, nz):
+                raise ValueError(f"grid_feature_size {list(grid)} disagrees with range/voxel size "
+                                 f"(cells {[nx, ny, nz]} on x, y, z)")
+            if nx != ny:
+                raise ValueError(f"grid_feature_size {list(grid)}: the reference trainer lists cells as (x, y, z) "
+                                 f"but its pillar scatter reads the first two as (rows, columns), so on a "
+                                 f"non-square grid these weights were trained on a transposed pseudo-image; "
+                                 f"not supported")
+            quirks.append(f"grid_feature_size {list(grid)}: the reference trainer's three-entry form (cells on x, y, "
+                          f"z); read as the {ny}×{nx} pseudo-image")
+        else:
+            raise ValueError(f"grid_feature_size {list(grid)} must have 2 (pseudo-image) or 3 (cells on x, y, z) "
+                             f"entries")
         return out
 
 
@@ -74,8 +94,7 @@ class PillarEncoder(PointVoxelEncoder):
     the scatter of pillar features into the pseudo-image."""
 
     def __init__(self, config: PillarConfig):
-        super().__init__(SimpleNamespace(voxel_size=config.voxel_size, point_cloud_range=config.point_cloud_range,
-                                         grid_size=config.grid_size, point_feature_dim=PILLAR_CHANNELS))
+        super().__init__(config.voxel_size, config.point_cloud_range, config.grid_size, PILLAR_CHANNELS)
 
     def pseudo_image(self, voxel_coords: torch.Tensor, voxel_feats: torch.Tensor, batch_size: int) -> torch.Tensor:
         """(B, C, H=ny, W=nx) canvas, zeros where no pillar; ``voxel_coords`` rows are [b, x, y, 0]."""
@@ -106,7 +125,8 @@ class TwoFramePillarModel(SceneFlowModel):
         if frames.num_frames != 2:
             raise ValueError(f"batch has {frames.num_frames} frames; {self.config.name} takes exactly 2 "
                              f"(P_t−1, P_t)")
-        moved, rel = frames_in_latest_ego(frames)
+        precision = self.config.ego_precision
+        moved, rel = frames_in_latest_ego(frames, precision)
         B = frames.batch_size
         images, pc0 = [], None
         for f in (0, 1):   # f = 0: P_t−1 (in the ego frame of P_t), f = 1: P_t; same encoder weights
@@ -115,28 +135,16 @@ class TwoFramePillarModel(SceneFlowModel):
             images.append(self.embedder.pseudo_image(vox.voxel_coords, vfeat, B))
             if f == 0:
                 pc0 = (vox, rows, moved[0][rows])
-
-        pts0 = frames.points[0]
-        flow_ego = transform_by_sample(pts0, frames.offsets[0], rel[:, 0], displacement=True)
-        residual = torch.zeros_like(flow_ego)
-        in_range = torch.zeros(len(pts0), dtype=torch.bool, device=pts0.device)
         vox0, rows0, points0 = pc0
-        if rows0.numel():
-            after = self.backbone(images[0], images[1])
-            at = vox0.point_coords
-            before = torch.cat([gather_pillars(images[0], at), gather_pillars(images[1], at)], dim=1)
-            offsets = points0 - self.pillar_centres(at, points0.dtype)
-            residual = residual.index_put((rows0,), self.head(before, gather_pillars(after, at), offsets))
-            in_range[rows0] = True
-        self.last_num_delta_voxels = int(vox0.num_voxels)
-        return FlowPrediction(
-            flow_total=flow_ego + residual,
-            flow_ego=flow_ego,
-            flow_residual=residual,
-            offsets=frames.offsets[0],
-            in_range=in_range,
-            num_delta_voxels=int(vox0.num_voxels),   # occupied pillars of P_t−1
-        )
+        if not rows0.numel():
+            return residual_flow_prediction(frames, rel, precision, None, None, vox0.num_voxels)
+        after = self.backbone(images[0], images[1])
+        at = vox0.point_coords
+        before = torch.cat([gather_pillars(images[0], at), gather_pillars(images[1], at)], dim=1)
+        offsets = points0 - self.pillar_centres(at, points0.dtype)
+        residual = self.head(before, gather_pillars(after, at), offsets)
+        # num_delta_voxels: the occupied pillars of P_t−1
+        return residual_flow_prediction(frames, rel, precision, rows0, residual, vox0.num_voxels)
 
     def pillar_centres(self, coords: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
         """Centre (K, 3) of the pillar of each [b, x, y, z] row, as the reference computes it."""

@@ -12,6 +12,7 @@ from deltaflow.models.base import frames_from_numpy
 from deltaflow.models.checkpoint import CheckpointError
 from deltaflow.models.deflow import DeFlow, DeFlowConfig
 from deltaflow.models.pillars import gather_pillars
+from tests.models.reference_ckpt import reference_style_checkpoint
 
 SMALL_RANGE = (-6.4, -6.4, -3.0, 6.4, 6.4, 3.0)   # 64×64 pseudo-image of 0.2 m pillars
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -72,23 +73,6 @@ def randomize_batchnorm(model, seed=0):
 
 def test_parameter_count_equals_reference():
     assert n_params(DeFlow()) == 6_891_939          # issue 7 / SPEC §2
-
-
-def test_state_dict_names_follow_the_reference():
-    shapes = {k: tuple(v.shape) for k, v in DeFlow().state_dict().items()}
-    # OpenSceneFlow DeFlow: embedder (DynamicEmbedder, 32 ch), backbone (FastFlow3DUNet), head (ConvGRUDecoder).
-    assert shapes["embedder.feature_net.pfn_layers.0.0.weight"] == (32, 9)
-    assert shapes["embedder.feature_net.pfn_layers.0.1.running_var"] == (32,)
-    assert shapes["backbone.encoder_step_1.0.conv.weight"] == (64, 32, 3, 3)
-    assert shapes["backbone.encoder_step_3.5.batchnorm.weight"] == (256,)
-    assert shapes["backbone.decoder_step1.u1_u2.0.weight"] == (256, 512, 1, 1)
-    assert shapes["backbone.decoder_step3.u4_u5.1.weight"] == (64, 64, 3, 3)
-    assert shapes["backbone.decoder_step4.weight"] == (64, 64, 3, 3)
-    assert shapes["head.offset_encoder.weight"] == (64, 3)
-    assert shapes["head.gru.convz.weight"] == (128, 192, 1)
-    assert shapes["head.decoder.0.weight"] == (32, 192)
-    assert shapes["head.decoder.2.weight"] == (3, 32)
-    assert len(shapes) == 156
 
 
 def test_config_defaults_and_validation():
@@ -184,43 +168,54 @@ def test_forward_rejects_more_frames():
         model(batch)
 
 
-def reference_style_checkpoint(model, target, path):
-    """A Lightning file laid out like the reference's (prefix `model.`, cfg.model.{name,target})."""
-    torch.save({"state_dict": {f"model.{k}": v for k, v in model.state_dict().items()},
-                "hyper_parameters": {"cfg": {"model": {"name": "deflow", "target": target},
-                                             "voxel_size": [0.2, 0.2, 6], "num_frames": 2}}}, path)
-    return path
-
-
-def test_reference_deflow_checkpoint_loads_strictly(tmp_path):
+def test_reference_deflow_checkpoint_loads_strictly(tmp_path, fixtures_dir):
     torch.manual_seed(0)
     src = randomize_batchnorm(DeFlow(DeFlowConfig(point_cloud_range=SMALL_RANGE))).eval()
-    target = {"_target_": "src.models.deflow.DeFlow", "decoder_option": "gru", "num_iters": 4,
-              "voxel_size": [0.2, 0.2, 6], "point_cloud_range": list(SMALL_RANGE), "grid_feature_size": [64, 64]}
-    model = deltaflow.load(reference_style_checkpoint(src, target, tmp_path / "deflow.ckpt"), device="cpu")
+    small = {"point_cloud_range": list(SMALL_RANGE), "grid_feature_size": [64, 64, 1]}   # the trainer's form
+    model = deltaflow.load(reference_style_checkpoint("deflow_2f", src, tmp_path / "deflow.ckpt", small), device="cpu")
     assert isinstance(model, DeFlow) and model.config.point_cloud_range == SMALL_RANGE
+    assert "three-entry form" in model.weights.report()
     frames, poses, grounds = make_pair()
     assert np.array_equal(model.predict(frames, poses, grounds), src.predict(frames, poses, grounds))
+    # The constructor's two-entry form (rows, columns) loads too, without a quirk note.
+    two = deltaflow.load(reference_style_checkpoint("deflow_2f", src, tmp_path / "two.ckpt",
+                                                    {**small, "grid_feature_size": [64, 64]}), device="cpu")
+    assert "three-entry" not in two.weights.report()
 
     bad = {k: v for k, v in src.state_dict().items() if k != "head.gru.convq.bias"}
     bad["head.gru.convx.bias"] = torch.zeros(128)
-    torch.save({"state_dict": {f"model.{k}": v for k, v in bad.items()},
-                "hyper_parameters": {"cfg": {"model": {"name": "deflow", "target": target}}}}, tmp_path / "bad.ckpt")
+    reference_style_checkpoint("deflow_2f", src, tmp_path / "bad.ckpt", small, state=bad)
     report = r"missing \(1\): head.gru.convq.bias[\s\S]*unexpected \(1\): head.gru.convx"
     with pytest.raises(CheckpointError, match=report):
         deltaflow.load(tmp_path / "bad.ckpt", device="cpu")
-    with pytest.raises(CheckpointError, match="grid_feature_size"):
-        deltaflow.load(reference_style_checkpoint(src, {**target, "grid_feature_size": [512, 512]},
-                                                  tmp_path / "g.ckpt"), device="cpu")
+    for grid, message in (([512, 512], r"\[512, 512\] disagrees .*pseudo-image 64×64"),
+                          ([64, 64, 2], r"\[64, 64, 2\] disagrees .*cells \[64, 64, 1\]"),
+                          ([64, 64, 1, 1], "must have 2 .* or 3")):
+        with pytest.raises(CheckpointError, match=message):
+            deltaflow.load(reference_style_checkpoint("deflow_2f", src, tmp_path / "g.ckpt",
+                                                      {**small, "grid_feature_size": grid}), device="cpu")
 
 
-def test_reference_deflow_with_linear_decoder_is_fastflow3d(tmp_path):
+def test_reference_trainer_grid_of_a_non_square_pillar_grid_is_refused(tmp_path, fixtures_dir):
+    rect = (-6.4, -3.2, -3.0, 6.4, 3.2, 3.0)                  # 64 × 32 pillars
+    src = DeFlow(DeFlowConfig(point_cloud_range=rect))
+    path = reference_style_checkpoint("deflow_2f", src, tmp_path / "r.ckpt",
+                                      {"point_cloud_range": list(rect), "grid_feature_size": [64, 32, 1]})
+    with pytest.raises(CheckpointError, match="non-square grid"):
+        deltaflow.load(path, device="cpu")
+    path = reference_style_checkpoint("deflow_2f", src, tmp_path / "r2.ckpt",
+                                      {"point_cloud_range": list(rect), "grid_feature_size": [32, 64]})
+    assert deltaflow.load(path, device="cpu").config.grid_size == (64, 32, 1)
+
+
+def test_reference_deflow_with_linear_decoder_is_fastflow3d(tmp_path, fixtures_dir):
     from deltaflow.models.fastflow3d import FastFlow3D, FastFlow3DConfig
 
     src = FastFlow3D(FastFlow3DConfig(point_cloud_range=SMALL_RANGE)).eval()
-    target = {"decoder_option": "linear", "point_cloud_range": list(SMALL_RANGE)}
-    model = deltaflow.load(reference_style_checkpoint(src, target, tmp_path / "ff.ckpt"), device="cpu")
-    assert isinstance(model, FastFlow3D)
+    target = {"decoder_option": "linear", "point_cloud_range": list(SMALL_RANGE), "grid_feature_size": [64, 64, 1],
+              "num_iters": None}
+    model = deltaflow.load(reference_style_checkpoint("deflow_2f", src, tmp_path / "ff.ckpt", target), device="cpu")
+    assert isinstance(model, FastFlow3D) and "FastFlow3D head" in model.weights.report()
 
 
 @pytest.mark.slow

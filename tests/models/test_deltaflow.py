@@ -1,4 +1,4 @@
-"""ΔFlow: parameter counts, parity with the reference on its own weights, checkpoints, validation."""
+"""ΔFlow: parameter counts, checkpoints, validation, bad input (parity with the reference: test_reference_parity.py)."""
 import warnings
 
 import numpy as np
@@ -8,9 +8,7 @@ import torch
 import deltaflow
 from deltaflow.config import ConfigError
 from deltaflow.models.checkpoint import CheckpointError, save_checkpoint
-from deltaflow.models.config import DeltaFlowConfig
-from deltaflow.models.deltaflow import DeltaFlow
-from deltaflow.ops.voxelize import linear_keys
+from deltaflow.models.deltaflow import DeltaFlow, DeltaFlowConfig
 
 
 def n_params(model):
@@ -41,50 +39,6 @@ def reference(fixtures_dir):
     poses = [inp[f"pose{i}"] for i in range(int(inp["num_frames"]))]
     model = deltaflow.load(d / "reference.ckpt", device="cpu")
     return model, frames, poses, dict(exp)
-
-
-def test_parity_with_reference_outputs(reference):
-    model, frames, poses, exp = reference
-    flow = model.predict(frames, poses)
-    assert flow.dtype == np.float32 and flow.shape == exp["total_flow"].shape
-    assert np.abs(flow - exp["total_flow"]).max() <= 1e-4
-    assert model.last_num_delta_voxels == int(exp["num_delta_voxels"]) == 28842
-
-
-def test_parity_of_intermediates(reference):
-    from deltaflow.data.batch import offsets_from_counts
-    from deltaflow.models.base import frames_from_numpy
-
-    model, frames, poses, exp = reference
-    with torch.no_grad():
-        out = model(frames_from_numpy(frames, poses, None, 5))
-    grid = model.config.grid_size
-    # Δ sparse tensor entering the backbone: same sites, same features (rows matched by key).
-    ref_keys = linear_keys(torch.from_numpy(exp["delta_indices_bxyz"]).long(), grid)
-    assert torch.equal(torch.sort(ref_keys).values, out.extras["delta_keys"])
-    order = torch.argsort(ref_keys)
-    # float64 ego compensation vs the reference's float32: differences are float32 rounding (~1e-6 rel).
-    assert np.allclose(out.extras["delta_features"].numpy(), exp["delta_features"][order.numpy()], rtol=1e-5, atol=1e-5)
-    # In-range points of P_{t−1}, their 16-d features, and the residual on them.
-    assert np.array_equal(np.nonzero(out.in_range.numpy())[0], exp["valid_point_index"])
-    # Our point features are listed voxel by voxel; "point_rows" says which point each row is.
-    rows = out.extras["point_rows"].numpy()
-    assert np.array_equal(np.sort(rows), exp["valid_point_index"])
-    ref_row = np.searchsorted(exp["valid_point_index"], rows)
-    assert np.allclose(out.extras["point_features"].numpy(), exp["pc0_point_features"][ref_row], rtol=1e-5, atol=1e-5)
-    ref_out_keys = linear_keys(torch.from_numpy(exp["backbone_out_indices_bxyz"]).long(), grid)
-    ours = dict(zip(out.extras["backbone_keys"].tolist(), out.extras["backbone_features"].numpy()))
-    ref_feats = exp["backbone_out_features"]
-    diff = max(np.abs(ours[k] - ref_feats[i]).max() for i, k in enumerate(ref_out_keys.tolist()))
-    assert diff < 1e-4
-    # Ego flow is float64 here (T = inv(pose_t)·pose_{t−1}); the reference applies a float32 T, which
-    # is off by up to ~3e-5 m on points 100+ m away.
-    from deltaflow.geometry import ego_flow, relative_pose
-
-    f64 = ego_flow(relative_pose(poses[-1], poses[-2]), frames[-2].astype(np.float64))
-    assert np.abs(out.flow_ego.numpy() - f64).max() < 1e-6
-    assert np.abs(out.flow_ego.numpy() - exp["ego_flow"]).max() < 5e-5
-    assert out.offsets.tolist() == offsets_from_counts([len(frames[-2])]).tolist()
 
 
 def test_out_of_range_points_get_ego_flow_only(reference):
@@ -245,7 +199,7 @@ class TestBadInput:
 
 def test_history_moves_into_the_ego_frame_of_p_t_which_stays_as_given():
     from deltaflow.models.base import frames_from_numpy
-    from deltaflow.models.deltaflow import frames_in_latest_ego
+    from deltaflow.models.residual_flow import frames_in_latest_ego
 
     rng = np.random.default_rng(0)
     pts = [rng.uniform(-50, 50, (100, 3)).astype(np.float32) for _ in range(3)]
@@ -263,3 +217,69 @@ def test_history_moves_into_the_ego_frame_of_p_t_which_stays_as_given():
         T = np.linalg.inv(poses[-1]) @ poses[f]
         expected = (pts[f].astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
         assert np.array_equal(moved[f].numpy(), expected)
+
+
+def test_reference_gru_decoder_and_other_decoder_options(tmp_path, fixtures_dir):
+    """decoder_option 'deflow' is the reference's SparseGRUHead (our GRU decoder, its names); every other
+    option builds the MLP head, as the reference does, and the load report says so."""
+    from tests.models.reference_ckpt import reference_style_checkpoint
+
+    lb = deltaflow.load(fixtures_dir / "deltaflow_lb_small_5f" / "reference.ckpt", device="cpu")
+    gru = DeltaFlow(lb.config.model_copy(update={"decoder": "gru"}))
+    head = {k: tuple(v.shape) for k, v in gru.state_dict().items() if k.startswith("flowdecoder.")}
+    assert {k: s for k, s in head.items() if "num_batches" not in k} == {
+        "flowdecoder.gru.convz.weight": (16, 32, 1), "flowdecoder.gru.convz.bias": (16,),
+        "flowdecoder.gru.convr.weight": (16, 32, 1), "flowdecoder.gru.convr.bias": (16,),
+        "flowdecoder.gru.convq.weight": (16, 32, 1), "flowdecoder.gru.convq.bias": (16,),
+        "flowdecoder.decoder.0.weight": (32, 32), "flowdecoder.decoder.0.bias": (32,),
+        "flowdecoder.decoder.1.weight": (32,), "flowdecoder.decoder.1.bias": (32,),
+        "flowdecoder.decoder.1.running_mean": (32,), "flowdecoder.decoder.1.running_var": (32,),
+        "flowdecoder.decoder.3.weight": (3, 32), "flowdecoder.decoder.3.bias": (3,)}
+    path = reference_style_checkpoint("deltaflow_lb_small_5f", gru, tmp_path / "gru.ckpt", {"decoder_option": "deflow"})
+    loaded = deltaflow.load(path, device="cpu")
+    assert loaded.config.decoder == "gru" and loaded.config.grid_size == (512, 512, 40)
+    assert all(torch.equal(v, loaded.state_dict()[k]) for k, v in gru.state_dict().items())
+
+    path = reference_style_checkpoint("deltaflow_lb_small_5f", lb, tmp_path / "ta.ckpt", {"decoder_option": "time_aware"})
+    other = deltaflow.load(path, device="cpu")
+    assert other.config.decoder == "mlp" and "decoder_option 'time_aware'" in other.weights.report()
+
+
+def test_reference_grid_mismatch_and_user_configs_stay_strict(tmp_path, fixtures_dir):
+    from tests.models.reference_ckpt import reference_style_checkpoint
+
+    lb = deltaflow.load(fixtures_dir / "deltaflow_lb_small_5f" / "reference.ckpt", device="cpu")
+    path = reference_style_checkpoint("deltaflow_lb_small_5f", lb, tmp_path / "g.ckpt", {"grid_feature_size": [512, 512, 32]})
+    with pytest.raises(CheckpointError, match=r"grid_feature_size \[512, 512, 32\] disagrees .*\[512, 512, 40\]"):
+        deltaflow.load(path, device="cpu")
+    # A config a user writes keeps the divisibility check and its hint.
+    from deltaflow.models.registry import build_config
+
+    with pytest.raises(ConfigError, match="not divisible by 16.*allow_indivisible_grid"):
+        build_config(lb.config.model_dump() | {"allow_indivisible_grid": False})
+    with pytest.raises(ConfigError, match="ego_precision"):
+        deltaflow.load(fixtures_dir / "deltaflow_lb_small_5f" / "reference.ckpt", device="cpu", ego_precision="float32")
+
+
+def test_weights_are_explicit(caplog, fixtures_dir):
+    import logging
+
+    with caplog.at_level(logging.INFO, logger="deltaflow"):
+        preset = deltaflow.load("deltaflow-cpu-small", device="cpu")
+    assert preset.weights is None
+    lines = [r.getMessage() for r in caplog.records if r.name == "deltaflow"]
+    assert len(lines) == 1 and "random initialisation" in lines[0]
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="deltaflow"):
+        model = deltaflow.load(fixtures_dir / "deltaflow_small_5f" / "reference.ckpt", device="cpu")
+    assert model.weights.format == "reference" and model.weights.epoch is not None
+    assert any("OpenSceneFlow reference checkpoint (deltaflow)" in r.getMessage() for r in caplog.records)
+
+
+def test_cuda_device_without_cuda_is_a_clear_error():
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    with pytest.raises(ValueError, match=r"device 'cuda'.*no usable CUDA device; devices here: cpu"):
+        deltaflow.load("deltaflow-cpu-small", device="cuda")
+    with pytest.raises(ValueError, match="not a device name"):
+        deltaflow.load("deltaflow-cpu-small", device="gpu0")

@@ -5,7 +5,6 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from omegaconf import OmegaConf
 
 import deltaflow
 from deltaflow.config import ConfigError
@@ -13,9 +12,10 @@ from deltaflow.data.batch import FlowLabels
 from deltaflow.losses import build_loss
 from deltaflow.models.base import frames_from_numpy
 from deltaflow.models.checkpoint import CheckpointError
-from deltaflow.models.deltaflow import frames_in_latest_ego
+from deltaflow.models.residual_flow import frames_in_latest_ego
 from deltaflow.models.flow4d import Flow4D, Flow4DConfig
 from deltaflow.ops.voxelize import voxelize
+from tests.models.reference_ckpt import reference_style_checkpoint
 
 SMALL_GRID = dict(voxel_size=(0.4, 0.4, 0.4), point_cloud_range=(-12.8, -12.8, -3.2, 12.8, 12.8, 3.2))  # 64×64×16
 
@@ -53,36 +53,6 @@ def reference_inverse_convs(m=16):
             ("up_subm_3", 4 * m, 4 * m, (2, 2, 2, 1)), ("up_subm_2", 4 * m, 2 * m, (2, 2, 2, 1))]
 
 
-def bn_keys(prefix, c):
-    return {f"{prefix}.weight": (c,), f"{prefix}.bias": (c,), f"{prefix}.running_mean": (c,),
-            f"{prefix}.running_var": (c,), f"{prefix}.num_batches_tracked": ()}
-
-
-def reference_state_dict_shapes(m=16):
-    """Key → shape of the reference Flow4D's state dict; spconv 2.x weights are [C_out, *kernel, C_in]."""
-    out = {"embedder_4D.feature_net.pfn_layers.0.0.weight": (16, 9),
-           **bn_keys("embedder_4D.feature_net.pfn_layers.0.1", 16)}
-    for name, i, mid, o, pool in reference_blocks(m):
-        p = f"network_4D.{name}"
-        out[f"{p}.spatial_conv_1.weight"] = (mid, 3, 3, 3, 1, i)
-        out[f"{p}.temporal_conv_1.weight"] = (mid, 1, 1, 1, 3, i)
-        out[f"{p}.fusion_conv_1.weight"] = (mid, 1, 1, 1, 1, 2 * mid + i)
-        out[f"{p}.spatial_conv_2.weight"] = (mid, 3, 3, 3, 1, mid)
-        out[f"{p}.temporal_conv_2.weight"] = (mid, 1, 1, 1, 3, mid)
-        out[f"{p}.fusion_conv_2.weight"] = (o, 1, 1, 1, 1, 3 * mid)
-        for bn, c in (("bn_s_1", mid), ("bn_t_1", mid), ("bn_fusion_1", mid), ("bn_s_2", mid), ("bn_t_2", mid),
-                      ("bn_fusion_2", o)):
-            out.update(bn_keys(f"{p}.{bn}", c))
-        if pool:
-            out[f"{p}.pool.weight"] = (o, *pool, o)
-    for name, i, o, k in reference_inverse_convs(m):
-        out[f"network_4D.{name}.weight"] = (o, *k, i)
-    out.update({"pointhead_3D.PPmodel_flow.0.weight": (32, 32), "pointhead_3D.PPmodel_flow.0.bias": (32,),
-                **bn_keys("pointhead_3D.PPmodel_flow.1", 32),
-                "pointhead_3D.PPmodel_flow.3.weight": (3, 32), "pointhead_3D.PPmodel_flow.3.bias": (3,)})
-    return out
-
-
 def test_parameter_count_equals_reference():
     model = Flow4D()
     assert n_params(model) == 4_603_059                      # SPEC §2 / issue 7
@@ -95,11 +65,6 @@ def test_parameter_count_equals_reference():
     assert n_params(model.pointhead_3D) == 32 * 32 + 32 + 2 * 32 + 32 * 3 + 3
     # Frames live on the sparse time axis: no weight depends on num_frames.
     assert n_params(Flow4D(Flow4DConfig(num_frames=15))) == 4_603_059
-
-
-def test_state_dict_layout_equals_reference():
-    ours = {k: tuple(v.shape) for k, v in Flow4D().state_dict().items()}
-    assert ours == reference_state_dict_shapes()
 
 
 def test_activation_and_batchnorm_as_reference():
@@ -222,22 +187,15 @@ def test_empty_target_frame_and_all_out_of_range():
     assert np.allclose(far, [-0.5, 0.0, 0.0], atol=1e-6)
 
 
-def reference_checkpoint(model, path, cfg_overrides=None):
-    """A Lightning checkpoint as the reference writes it: ``model.``-prefixed state dict and an OmegaConf cfg
-    whose model.target is conf/model/flow4d.yaml resolved."""
+def reference_checkpoint(model, path, target=None):
+    """The reference's own flow4d_5f checkpoint file with ``model``'s weights and its grid in ``model.target``."""
     c = model.config
-    target = {"_target_": "src.models.Flow4D", "voxel_size": list(c.voxel_size),
-              "point_cloud_range": list(c.point_cloud_range), "num_frames": c.num_frames,
-              "grid_feature_size": list(c.grid_size)}
-    target.update(cfg_overrides or {})
-    cfg = OmegaConf.create({"model": {"name": "flow4d", "target": target, "val_monitor": "val/Dynamic/Mean"},
-                            "num_frames": c.num_frames, "loss_fn": "deflowLoss"})
-    torch.save({"state_dict": {f"model.{k}": v for k, v in model.state_dict().items()},
-                "hyper_parameters": {"cfg": cfg}, "epoch": 3}, path)
-    return path
+    grid = {"voxel_size": list(c.voxel_size), "point_cloud_range": list(c.point_cloud_range),
+            "num_frames": c.num_frames, "grid_feature_size": list(c.grid_size)}
+    return reference_style_checkpoint("flow4d_5f", model, path, {**grid, **(target or {})})
 
 
-def test_reference_checkpoint_round_trip(tmp_path):
+def test_reference_checkpoint_round_trip(tmp_path, fixtures_dir):
     # The reference's Network_4D is always model_size 16; non-default BN statistics (a fresh init would not test them).
     model = small_model(5, seed=3, model_size=16)
     frames, poses = scene(5)
@@ -248,11 +206,13 @@ def test_reference_checkpoint_round_trip(tmp_path):
     assert np.array_equal(again.predict(frames, poses), model.predict(frames, poses))
 
 
-def test_reference_checkpoint_default_grid_and_errors(tmp_path):
-    # The reference's config never passes grid_feature_size: its constructor default 512×512×32 applies.
+def test_reference_checkpoint_default_grid_and_errors(tmp_path, fixtures_dir):
+    # The reference's config files never pass grid_feature_size: its constructor default 512×512×32 applies.
     full = Flow4D(Flow4DConfig(point_cloud_range=(-51.2, -51.2, -2.2, 51.2, 51.2, 4.2)))
     path = reference_checkpoint(full, tmp_path / "a.ckpt", {"grid_feature_size": None})
-    assert deltaflow.load(path, device="cpu").config.point_cloud_range == (-51.2, -51.2, -2.2, 51.2, 51.2, 4.2)
+    loaded = deltaflow.load(path, device="cpu")
+    assert loaded.config.point_cloud_range == (-51.2, -51.2, -2.2, 51.2, 51.2, 4.2)
+    assert "constructor's default 512×512×32" in loaded.weights.report()
 
     model = small_model(5, model_size=16)
     path = reference_checkpoint(model, tmp_path / "b.ckpt", {"grid_feature_size": None})

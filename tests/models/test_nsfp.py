@@ -8,7 +8,7 @@ import deltaflow
 from deltaflow.geometry import se3_from_rt
 from deltaflow.metrics import SceneFlowEvaluator
 from deltaflow.models.base import frames_from_numpy
-from deltaflow.models.nsfp import NSFP, EarlyStopping, NSFPConfig, nearest_index, truncated_chamfer
+from deltaflow.models.nsfp import NSFP, EarlyStopping, NSFPConfig, nearest_index, optimisation_report, truncated_chamfer
 from tests.models.test_deflow import one_thread  # noqa: F401 - fixture
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -89,7 +89,7 @@ def test_ground_and_out_of_range_points_get_ego_flow_only():
     excluded[:10] = True
     assert np.array_equal(out.in_range.numpy(), ~excluded)
     assert np.all(out.flow_residual.numpy()[excluded] == 0)
-    assert model.last_report[0]["points"] == (int((~excluded).sum()), 300)
+    assert optimisation_report(out)[0]["points"] == (int((~excluded).sum()), 300)
 
 
 def test_recovers_a_rigid_motion_of_the_real_frame(reference_frame):

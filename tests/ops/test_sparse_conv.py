@@ -97,7 +97,7 @@ def test_4d_submanifold_kernels_match_brute_force(kernel):
 def test_submanifold_pairs_equal_brute_force_search(shape, kernel):
     """Shifted-key search with mirrored half-kernel: exactly the pairs of a coordinate lookup, sites in
     any order, two samples (no pair across samples or across a grid border)."""
-    from deltaflow.ops.sparse_tensor import subm_map
+    from deltaflow.ops.backend.kernel_maps import subm_map
 
     x = random_sparse(int(0.4 * 2 * torch.tensor(shape).prod()), shape, 1)
     x = SparseTensor(x.features, x.coords[torch.randperm(len(x.coords))], x.spatial_shape, 2)
@@ -211,13 +211,13 @@ def test_memory_lean_autograd_matches_gradcheck(layer):
     x = random_sparse(60, (4, 4, 4), 3, batch=1, seed=7)
     x = x.replace_features(x.features.double())
     if layer == "subm":
-        from deltaflow.ops.sparse_tensor import subm_map
+        from deltaflow.ops.backend.kernel_maps import subm_map
 
         m = subm_map(x, (3, 3, 3))
         args = (m.in_idx, m.out_idx, 60, m.center)
         kvol = 27
     else:
-        from deltaflow.ops.sparse_tensor import down_map
+        from deltaflow.ops.backend.kernel_maps import down_map
 
         m = down_map(x, (2, 2, 2), (2, 2, 2))
         n_coarse = m.out_coords.shape[0]

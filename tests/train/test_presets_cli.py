@@ -5,7 +5,7 @@ import pytest
 
 from deltaflow.cli.main import main
 from deltaflow.config import ConfigError, list_presets
-from deltaflow.models.config import DeltaFlowConfig
+from deltaflow.models.deltaflow import DeltaFlowConfig
 from deltaflow.train.config import load_run_config
 
 

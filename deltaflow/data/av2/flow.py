@@ -50,7 +50,10 @@ class GTOptions(StrictModel):
 
 
 @dataclass
-class FlowLabels:
+class AV2PairLabels:
+    """Ground truth of one AV2 sweep pair (numpy), as preprocessing writes it; a training batch carries
+    the torch form, ``deltaflow.data.batch.FlowLabels``."""
+
     flow_total: np.ndarray     # (N, 3) float32 metres per frame, ego motion included
     is_valid: np.ndarray       # (N,) bool
     category: np.ndarray       # (N,) uint8 AV2 index
@@ -142,7 +145,7 @@ def compute_flow_labels(
     options: GTOptions,
     city_SE3_ego0: np.ndarray | None = None,
     city_SE3_ego1: np.ndarray | None = None,
-) -> FlowLabels:
+) -> AV2PairLabels:
     """Labels for the points of sweep t. ``ego1_SE3_ego0`` is float32 (official arithmetic, from
     :func:`official_f32.ego1_SE3_ego0_f32`) or float64; the city poses are needed only with HiMo."""
     points = np.asarray(points_ego0, dtype=np.float32)
@@ -190,4 +193,4 @@ def compute_flow_labels(
             obj = points[inside]
             moved = obj @ c1_SE3_c0[:3, :3].T + c1_SE3_c0[:3, 3]
             flow[inside] = moved.astype(np.float32) - obj
-    return FlowLabels(flow, is_valid, category, instance)
+    return AV2PairLabels(flow, is_valid, category, instance)

@@ -13,8 +13,9 @@ import math
 
 import torch
 
+from deltaflow.ops.backend.kernel_maps import down_map, inverse_map, subm_map
 from deltaflow.ops.scatter import sum_matrix
-from deltaflow.ops.sparse_tensor import SparseTensor, down_map, inverse_map, subm_map
+from deltaflow.ops.sparse_tensor import SparseTensor
 
 
 # Pairs per chunk: the gathered rows and products of a chunk stay far below glibc's 32 MB mmap
