@@ -58,3 +58,25 @@ class GridConfig(EgoCompensatedConfig):
                     f"U-Net needs at least {fewest}: use a smaller voxel or a larger range"
                 )
         return self
+
+
+# The reference ΔFlow/Flow4D constructors' defaults, used when a checkpoint's config leaves them out.
+REFERENCE_VOXEL_SIZE = (0.2, 0.2, 0.2)
+REFERENCE_RANGE = (-51.2, -51.2, -2.2, 51.2, 51.2, 4.2)
+
+
+def reference_grid_fields(target: dict, cfg: dict) -> dict:
+    """``voxel_size`` and ``point_cloud_range`` of a reference ``cfg.model.target``: the target's, else the
+    run cfg's, else the reference constructor's defaults."""
+    return {"voxel_size": list(target.get("voxel_size", cfg.get("voxel_size", REFERENCE_VOXEL_SIZE))),
+            "point_cloud_range": list(target.get("point_cloud_range", cfg.get("point_cloud_range", REFERENCE_RANGE)))}
+
+
+def check_reference_grid(grid_feature_size, fields: dict) -> tuple[int, int, int]:
+    """Our grid (cells on x, y, z) of ``fields``; a ValueError when the reference's ``grid_feature_size``,
+    which sizes its sparse tensor whatever the range, disagrees with it."""
+    ours = GridConfig(**fields).grid_size
+    if grid_feature_size is not None and tuple(int(g) for g in grid_feature_size) != tuple(ours):
+        raise ValueError(f"grid_feature_size {list(grid_feature_size)} disagrees with range/voxel size (grid "
+                         f"{list(ours)}): the reference model would index outside its own sparse tensor")
+    return ours

@@ -15,7 +15,7 @@ from pydantic import Field, model_validator
 
 from deltaflow.data.batch import FlowPrediction, Frames
 from deltaflow.models.base import SceneFlowModel
-from deltaflow.models.config import GridConfig
+from deltaflow.models.config import GridConfig, check_reference_grid, reference_grid_fields
 from deltaflow.models.decoders import GRUDecoder, MLPDecoder
 from deltaflow.models.minkunet import MinkUNet
 from deltaflow.models.registry import register
@@ -78,10 +78,7 @@ class DeltaFlowConfig(GridConfig):
         cfg; notes on reference behaviours reproduced for these weights are appended to ``quirks``."""
         out = {
             "name": "deltaflow",
-            # Fallbacks: the run config, then the reference constructor's defaults.
-            "voxel_size": target.get("voxel_size", cfg.get("voxel_size", [0.2, 0.2, 0.2])),
-            "point_cloud_range": target.get("point_cloud_range",
-                                            cfg.get("point_cloud_range", [-51.2, -51.2, -2.2, 51.2, 51.2, 4.2])),
+            **reference_grid_fields(target, cfg),
             "num_frames": target.get("num_frames", cfg.get("num_frames", 2)),
             "planes": target.get("planes", [16, 32, 64, 128, 256, 256, 128, 64, 32, 16]),
             "num_layer": target.get("num_layer", [2] * 9),
@@ -92,11 +89,7 @@ class DeltaFlowConfig(GridConfig):
         if option not in ("default", "deflow"):
             quirks.append(f"decoder_option {option!r}: the reference builds its MLP head (Point_head) for every "
                           f"option but 'deflow', and so does this loader")
-        ours = GridConfig(voxel_size=out["voxel_size"], point_cloud_range=out["point_cloud_range"]).grid_size
-        grid = target.get("grid_feature_size")
-        if grid is not None and tuple(int(g) for g in grid) != tuple(ours):
-            raise ValueError(f"grid_feature_size {list(grid)} disagrees with range/voxel size (grid {list(ours)}): "
-                             f"the reference model would index outside its own sparse tensor")
+        ours = check_reference_grid(target.get("grid_feature_size"), reference_grid_fields(target, cfg))
         odd = [axis for axis, n in zip("xyz", ours) if n % UNET_DOWNSAMPLE]
         if odd:
             out["allow_indivisible_grid"] = True

@@ -18,7 +18,7 @@ from pydantic import Field, model_validator
 
 from deltaflow.data.batch import FlowPrediction, Frames
 from deltaflow.models.base import SceneFlowModel
-from deltaflow.models.config import GridConfig
+from deltaflow.models.config import GridConfig, check_reference_grid, reference_grid_fields
 from deltaflow.models.decoders import MLPDecoder
 from deltaflow.models.flow4d_blocks import Network4D
 from deltaflow.models.registry import register
@@ -57,24 +57,13 @@ class Flow4DConfig(GridConfig):
     @classmethod
     def from_reference_target(cls, target: dict[str, Any], cfg: dict[str, Any], quirks: list[str]) -> dict[str, Any]:
         """Our model-config dict from a reference ``cfg.model.target`` (``src.models.Flow4D``) and its run cfg."""
-        out = {
-            "name": "flow4d",
-            "voxel_size": target.get("voxel_size", cfg.get("voxel_size", [0.2, 0.2, 0.2])),
-            "point_cloud_range": target.get("point_cloud_range",
-                                            cfg.get("point_cloud_range", [-51.2, -51.2, -2.2, 51.2, 51.2, 4.2])),
-            "num_frames": target.get("num_frames", cfg.get("num_frames", 5)),
-        }
-        ours = GridConfig(voxel_size=out["voxel_size"], point_cloud_range=out["point_cloud_range"]).grid_size
-        # The reference sizes its sparse tensor by grid_feature_size (default 512×512×32) whatever the range.
+        fields = reference_grid_fields(target, cfg)
         given = target.get("grid_feature_size")
-        grid = tuple(int(g) for g in given) if given else REFERENCE_GRID
         if not given:
             quirks.append(f"grid_feature_size absent: the reference constructor's default "
                           f"{'×'.join(map(str, REFERENCE_GRID))} applies")
-        if grid != tuple(ours):
-            raise ValueError(f"grid_feature_size {list(grid)} disagrees with range/voxel size (grid {list(ours)}): "
-                             f"the reference model would index outside its own sparse tensor")
-        return out
+        check_reference_grid(given or REFERENCE_GRID, fields)
+        return {"name": "flow4d", **fields, "num_frames": target.get("num_frames", cfg.get("num_frames", 5))}
 
 
 class Flow4D(SceneFlowModel):
