@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deltaflow.atomic_write import atomic_path
 from deltaflow.cli.model_options import add_model_options, load_model
 
 
@@ -48,10 +49,8 @@ def run(args) -> int:
     model = load_model(args, args.model, num_frames=args.num_frames)
     flow = model.predict(frames, poses, ground)
     out = args.output if args.output.suffix == ".npy" else args.output.with_suffix(".npy")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp.npy")
-    np.save(tmp, flow)
-    tmp.replace(out)
+    with atomic_path(out) as tmp, open(tmp, "wb") as fh:
+        np.save(fh, flow)
     n_moving = int((np.linalg.norm(flow, axis=1) > 0.05).sum()) if len(flow) else 0
     print(f"wrote {out}: flow of {len(flow)} points of frame{len(frames) - 2} "
           f"({model.last_num_delta_voxels} active Δ voxels; {n_moving} points move > 5 cm/frame)")

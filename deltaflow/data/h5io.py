@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import shutil
 import warnings
 from pathlib import Path
@@ -23,6 +22,8 @@ from typing import Any, Iterable, Mapping
 import h5py
 import numpy as np
 
+from deltaflow.atomic_write import (
+    OutputError, atomic_path, commit, describe_os_error, discard, prepare_parent, temp_path_for)
 from deltaflow.data import schema
 
 log = logging.getLogger(__name__)
@@ -34,19 +35,6 @@ class H5FormatError(ValueError):
     """A file that is not a readable, complete deltaflow/reference log file."""
 
 
-def temp_path_for(path: Path) -> Path:
-    # Same folder (rename is atomic within a file system); the pid keeps concurrent writers apart.
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 class LogWriter:
     """Write one log file atomically::
 
@@ -55,7 +43,8 @@ class LogWriter:
 
     Data goes to a hidden temp file; on a clean exit the ``complete`` attribute is set, the file is
     flushed, fsync'ed and renamed onto ``path``. On an exception the temp file is deleted, and a
-    killed process leaves only a hidden ``.<name>.tmp-<pid>`` file that never looks complete.
+    killed process leaves only a hidden ``.<name>.tmp-<pid>`` file that never looks complete
+    (deltaflow/atomic_write.py names, commits and words every output's failures).
     """
 
     def __init__(self, path: str | Path, attrs: Mapping[str, Any], compression: str | None = None):
@@ -66,8 +55,11 @@ class LogWriter:
         self._h5: h5py.File | None = None
 
     def __enter__(self) -> "LogWriter":
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._h5 = h5py.File(self.tmp, "w", track_order=False)
+        prepare_parent(self.path)
+        try:
+            self._h5 = h5py.File(self.tmp, "w", track_order=False)
+        except OSError as err:
+            raise OutputError(describe_os_error(err, self.path)) from None
         for k, v in self.attrs.items():
             self._h5.attrs[k] = v
         self._h5.attrs[schema.ATTR_COMPLETE] = False
@@ -87,16 +79,17 @@ class LogWriter:
     def __exit__(self, exc_type, exc, tb) -> None:
         assert self._h5 is not None
         try:
+            try:
+                if exc_type is None:
+                    self._h5.attrs[schema.ATTR_COMPLETE] = True
+                    self._h5.flush()
+                self._h5.close()
+            except OSError as err:   # HDF5 reports a full disk on flush/close
+                raise OutputError(describe_os_error(err, self.path)) from None
             if exc_type is None:
-                self._h5.attrs[schema.ATTR_COMPLETE] = True
-                self._h5.flush()
-            self._h5.close()
-            if exc_type is None:
-                _fsync(self.tmp)
-                os.replace(self.tmp, self.path)
+                commit(self.tmp, self.path)
         finally:
-            if self.tmp.exists():
-                self.tmp.unlink()
+            discard(self.tmp)
 
 
 def add_datasets(path: str | Path, frames: Mapping[int | str, Mapping[str, np.ndarray]],
@@ -107,8 +100,7 @@ def add_datasets(path: str | Path, frames: Mapping[int | str, Mapping[str, np.nd
         missing = [str(ts) for ts in frames if str(ts) not in reader.group_keys]
     if missing:
         raise H5FormatError(f"{path}: no frame(s) {', '.join(missing[:5])} to add datasets to")
-    tmp = temp_path_for(path)
-    try:
+    with atomic_path(path) as tmp:
         shutil.copyfile(path, tmp)
         with h5py.File(tmp, "r+") as h5:
             for ts, arrays in frames.items():
@@ -119,11 +111,6 @@ def add_datasets(path: str | Path, frames: Mapping[int | str, Mapping[str, np.nd
                             raise H5FormatError(f"{path}: frame {ts} already has dataset {name!r} (pass overwrite=True)")
                         del group[name]
                     group.create_dataset(name, data=np.asarray(arr))
-        _fsync(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 class LogReader:

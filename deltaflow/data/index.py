@@ -12,6 +12,7 @@ import pickle
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from deltaflow.atomic_write import write_bytes
 from deltaflow.data import schema
 from deltaflow.data.h5io import open_log
 
@@ -96,9 +97,6 @@ def write_index_files(out_dir: str | Path) -> dict[str, int]:
     counts = {}
     for name, kind in ((schema.INDEX_ALL, "all"), (schema.INDEX_FLOW, "flow"), (schema.INDEX_EVAL, "eval")):
         rows = [[index.logs[li].log_id, str(index.logs[li].timestamps[fi])] for li, fi in index.entries(kind)]
-        tmp = out_dir / f".{name}.tmp-{os.getpid()}"
-        with open(tmp, "wb") as fh:
-            pickle.dump(rows, fh)
-        os.replace(tmp, out_dir / name)
+        write_bytes(out_dir / name, pickle.dumps(rows))
         counts[kind] = len(rows)
     return counts

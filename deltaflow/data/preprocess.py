@@ -19,6 +19,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from deltaflow.atomic_write import stale_temporaries
 from deltaflow.data import schema
 from deltaflow.data.av2.convert import NOMINAL_FRAME_RATE_HZ, convert_log
 from deltaflow.data.av2.flow import GTOptions
@@ -117,7 +118,7 @@ def _pool_context():
 
 
 def _remove_stale_temps(out_path: Path) -> None:
-    for stale in out_path.parent.glob(f".{out_path.name}.tmp-*"):
+    for stale in stale_temporaries(out_path):
         stale.unlink(missing_ok=True)
 
 

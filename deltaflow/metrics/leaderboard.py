@@ -20,7 +20,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
 import re
 import zipfile
 from dataclasses import dataclass
@@ -29,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.feather as feather
+
+from deltaflow.atomic_write import OutputError, commit, describe_os_error, discard, prepare_parent, temp_path_for
 
 FLOW_COLUMNS = ("flow_tx_m", "flow_ty_m", "flow_tz_m")
 V2_EVERY = 5
@@ -59,30 +60,39 @@ def _flow_columns(flow: np.ndarray, what: str) -> dict[str, np.ndarray]:
 
 
 class _ZipWriter:
-    """A zip written to ``.<name>.tmp-<pid>`` and renamed onto ``path`` by ``close()``."""
+    """A zip written to a hidden temporary (deltaflow/atomic_write.py) and renamed onto ``path`` by ``close()``."""
 
     def __init__(self, path: str | Path):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
-        self._zip = zipfile.ZipFile(self.tmp, "w", zipfile.ZIP_DEFLATED)
+        self.path = prepare_parent(path)
+        self.tmp = temp_path_for(self.path)
+        try:
+            self._zip = zipfile.ZipFile(self.tmp, "w", zipfile.ZIP_DEFLATED)
+        except OSError as err:
+            raise OutputError(describe_os_error(err, self.path)) from None
         self.names: set[str] = set()
 
     def _write(self, name: str, data: bytes) -> None:
         if name in self.names:
             raise ValueError(f"{self.path}: {name} written twice")
-        self._zip.writestr(name, data)
+        try:
+            self._zip.writestr(name, data)
+        except OSError as err:
+            raise OutputError(describe_os_error(err, self.path)) from None
         self.names.add(name)
 
     def close(self) -> Path:
-        self._zip.close()
-        os.replace(self.tmp, self.path)
-        return self.path
+        try:
+            self._zip.close()
+        except OSError as err:
+            discard(self.tmp)
+            raise OutputError(describe_os_error(err, self.path)) from None
+        return commit(self.tmp, self.path)
 
     def abort(self) -> None:
-        self._zip.close()
-        if self.tmp.exists():
-            self.tmp.unlink()
+        try:
+            self._zip.close()
+        finally:
+            discard(self.tmp)
 
     def __enter__(self):
         return self

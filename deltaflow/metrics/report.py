@@ -9,9 +9,9 @@ import csv
 import io
 import json
 import math
-import os
 from pathlib import Path
 
+from deltaflow.atomic_write import write_text
 from deltaflow.categories import DYNAMIC_META_CLASSES, META_CLASSES
 
 _SHORT = {"BACKGROUND": "Background", "CAR": "Car", "OTHER_VEHICLES": "Other veh.",
@@ -75,23 +75,10 @@ def _nan_to_none(x):
     return x
 
 
-def _atomic_write_text(path: Path, text: str) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
-
-
 def write_json(res: dict, path: str | Path, extra: dict | None = None) -> Path:
     """The whole result dict (plus ``extra``, e.g. the command line) as strict JSON (NaN → null)."""
     payload = _nan_to_none({**(extra or {}), **res})
-    return _atomic_write_text(Path(path), json.dumps(payload, indent=2, allow_nan=False) + "\n")
+    return write_text(Path(path), json.dumps(payload, indent=2, allow_nan=False) + "\n")
 
 
 def csv_rows(res: dict) -> list[dict]:
@@ -120,4 +107,4 @@ def write_csv(res: dict, path: str | Path) -> Path:
         v = r["value"]
         r["value"] = "" if isinstance(v, float) and math.isnan(v) else (repr(v) if isinstance(v, float) else v)
         w.writerow(r)
-    return _atomic_write_text(Path(path), buf.getvalue())
+    return write_text(Path(path), buf.getvalue())

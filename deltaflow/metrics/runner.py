@@ -15,7 +15,6 @@ Resumable: with a ``state_path`` the accumulated sums and the list of finished f
 from __future__ import annotations
 
 import json
-import os
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +23,7 @@ from typing import Callable, Iterator
 import h5py
 import numpy as np
 
+from deltaflow.atomic_write import write_bytes
 from deltaflow.data import schema
 from deltaflow.data.h5io import LogReader
 from deltaflow.data.index import FrameIndex
@@ -147,11 +147,8 @@ def iter_frames(index: FrameIndex, entries: list[tuple[int, int]], predictions: 
 # ----------------------------------------------------------------------------- resumable state
 
 def save_state(path: Path, evaluator: SceneFlowEvaluator, done: list[str], settings: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        pickle.dump({"settings": settings, "done": list(done), "threeway": evaluator.threeway,
-                     "bucketed": evaluator.bucketed, "num_frames": evaluator.num_frames}, fh)
-    os.replace(tmp, path)
+    write_bytes(path, pickle.dumps({"settings": settings, "done": list(done), "threeway": evaluator.threeway,
+                                    "bucketed": evaluator.bucketed, "num_frames": evaluator.num_frames}))
 
 
 def load_state(path: Path, evaluator: SceneFlowEvaluator, settings: dict) -> set[str]:

@@ -13,6 +13,7 @@ from typing import Any
 
 import torch
 
+from deltaflow.atomic_write import OutputError, atomic_path, describe_write_failure
 import deltaflow
 from deltaflow.config import ConfigError
 
@@ -149,15 +150,16 @@ def load_state_strict(model: torch.nn.Module, state: dict[str, torch.Tensor], pa
 def save_checkpoint(model, path: str | Path) -> Path:
     """Write deltaflow's own format (validated config + weights), atomically."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({
-        FORMAT_KEY: FORMAT_VERSION,
-        "deltaflow_version": deltaflow.__version__,
-        "model_config": model.config.model_dump(mode="json"),
-        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
-    }, tmp)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        try:
+            torch.save({
+                FORMAT_KEY: FORMAT_VERSION,
+                "deltaflow_version": deltaflow.__version__,
+                "model_config": model.config.model_dump(mode="json"),
+                "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+            }, tmp)
+        except RuntimeError as err:   # torch's zip writer reports a full disk as a RuntimeError
+            raise OutputError(describe_write_failure(err, path)) from None
     return path
 
 

@@ -23,6 +23,7 @@ import pyarrow as pa
 import pyarrow.feather as feather
 from scipy.spatial.transform import Rotation
 
+from deltaflow.atomic_write import atomic_path, write_text
 from deltaflow.sim.lidar import SweepReturns
 from deltaflow.sim.scene import Scene
 from deltaflow.sim.simulate import SimulatedLog
@@ -38,10 +39,8 @@ def _quat_wxyz(R: np.ndarray) -> np.ndarray:
 
 
 def _write_table(path: Path, columns: dict[str, pa.Array]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    feather.write_feather(pa.table(columns), tmp, compression="lz4")
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        feather.write_feather(pa.table(columns), tmp, compression="lz4")
 
 
 def _pose_columns(T: np.ndarray) -> dict[str, pa.Array]:
@@ -130,9 +129,9 @@ def write_map(map_dir: Path, log_id: str, scene: Scene, city_SE3_ego: np.ndarray
     ys = lo[1] + (np.arange(h) + 0.5) / s
     heights = scene.ground.z0 + scene.ground.gx * xs[None, :] + scene.ground.gy * ys[:, None]
     _save_atomic_npy(map_dir / f"{log_id}_ground_height_surface____{city}.npy", heights.astype(np.float16))
-    _write_text_atomic(map_dir / f"{log_id}___img_Sim2_city.json",
+    write_text(map_dir / f"{log_id}___img_Sim2_city.json",
                        json.dumps({"R": [1.0, 0.0, 0.0, 1.0], "t": [float(-lo[0]), float(-lo[1])], "s": s}))
-    _write_text_atomic(map_dir / f"log_map_archive_{log_id}____{city}_city_{_map_number(log_id)}.json",
+    write_text(map_dir / f"log_map_archive_{log_id}____{city}_city_{_map_number(log_id)}.json",
                        json.dumps(vector_map(scene)))
 
 
@@ -176,13 +175,5 @@ def vector_map(scene: Scene) -> dict:
 
 
 def _save_atomic_npy(path: Path, arr: np.ndarray) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.save(fh, arr)
-    tmp.replace(path)
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)

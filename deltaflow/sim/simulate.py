@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 from tqdm import tqdm
 
+from deltaflow.atomic_write import write_text
 from deltaflow.categories import CATEGORY_TO_INDEX
 from deltaflow.geometry import inverse_se3, transform_points
 from deltaflow.sim.config import FRAME_INTERVAL_NS, LidarConfig, SimConfig
@@ -208,6 +209,4 @@ def simulate_dataset(out_dir: str | Path, num_logs: int, num_frames: int, seed: 
 
 
 def _write_json_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    tmp.replace(path)
+    write_text(path, json.dumps(data, indent=2))

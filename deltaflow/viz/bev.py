@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from deltaflow.atomic_write import atomic_path
+
 
 def flow_to_rgb(flow_xy: np.ndarray, max_magnitude: float) -> np.ndarray:
     """(N, 2) flow in metres → (N, 3) RGB in [0, 1]. Direction → hue (east = red, north = yellow-green…),
@@ -63,11 +65,11 @@ def save_bev(path: str | Path, points: np.ndarray, panels: dict[str, np.ndarray]
         fig.suptitle(title)
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
+    finally:
+        plt.close(fig)
     return path
 
 

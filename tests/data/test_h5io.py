@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from deltaflow.data import schema
-from deltaflow.data.h5io import H5FormatError, LogWriter, add_datasets, open_log, temp_path_for
+from deltaflow.atomic_write import temp_path_for
+from deltaflow.data.h5io import H5FormatError, LogWriter, add_datasets, open_log
 
 
 def _frames(rng, n=3):
