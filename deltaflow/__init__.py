@@ -1,9 +1,19 @@
-"""deltaflow: multi-frame LiDAR scene flow (ΔFlow, NeurIPS 2025) and the methods it is compared with."""
+"""deltaflow: multi-frame LiDAR scene flow (ΔFlow, NeurIPS 2025) and the methods it is compared with.
+
+``import deltaflow`` is light: the subpackages (``deltaflow.data``, ``deltaflow.metrics``,
+``deltaflow.models``, …) are imported on first use, so ``deltaflow.metrics.SceneFlowEvaluator`` works
+after ``import deltaflow`` alone.
+"""
 from __future__ import annotations
+
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__", "load"]
+# Imported on first attribute access (PEP 562): torch and h5py load only when needed.
+SUBPACKAGES = ("data", "metrics", "models", "losses", "ops", "sim", "train", "viz")
+
+__all__ = ["__version__", "load", *SUBPACKAGES]
 
 
 def load(source, **overrides):
@@ -11,3 +21,13 @@ def load(source, **overrides):
     from deltaflow.models.api import load as _load
 
     return _load(source, **overrides)
+
+
+def __getattr__(name: str):
+    if name in SUBPACKAGES:
+        return importlib.import_module(f"deltaflow.{name}")
+    raise AttributeError(f"module 'deltaflow' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(SUBPACKAGES))

@@ -43,8 +43,23 @@ def main(argv: list[str] | None = None) -> int:
         # User-facing errors carry a message naming the file/frame/field; no traceback for them.
         if getattr(args, "debug", False):
             raise
-        print(f"deltaflow {args.command}: error: {err}", file=sys.stderr)
+        print(f"deltaflow {args.command}: error: {one_line(err)}", file=sys.stderr)
         return 1
+    except Exception as err:  # noqa: BLE001 - a bug, still no traceback unless asked for
+        if getattr(args, "debug", False):
+            raise
+        print(f"deltaflow {args.command}: internal error: {type(err).__name__}: {one_line(err)} "
+              f"(a bug in deltaflow: rerun with --debug for the traceback and report it)", file=sys.stderr)
+        return 3
+
+
+def one_line(err: BaseException) -> str:
+    """The message of ``err`` on one line (multi-line messages, e.g. strict-load key lists, joined)."""
+    out = ""
+    for line in (ln.strip() for ln in str(err).splitlines()):
+        if line:
+            out += (" " if not out or out.endswith(":") else "; ") + line
+    return out.strip() or type(err).__name__
 
 
 if __name__ == "__main__":

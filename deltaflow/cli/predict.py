@@ -29,7 +29,13 @@ def register(sub) -> None:
 def read_sample_npz(path: Path):
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
-    with np.load(path) as data:
+    try:
+        data = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as err:   # not a zip, truncated, or a pickle
+        raise ValueError(f"{path}: not a readable .npz of frame0…, pose0… arrays ({err})") from None
+    if not hasattr(data, "files"):
+        raise ValueError(f"{path}: a single .npy array, not an .npz of frame0…, pose0… arrays")
+    with data:
         idx = sorted(int(m.group(1)) for k in data.files if (m := re.fullmatch(r"frame(\d+)", k)))
         if not idx:
             raise ValueError(f"{path}: no frame0, frame1, … arrays")
@@ -38,16 +44,22 @@ def read_sample_npz(path: Path):
         missing = [f"pose{i}" for i in idx if f"pose{i}" not in data.files]
         if missing:
             raise ValueError(f"{path}: missing {', '.join(missing)}")
-        frames = [data[f"frame{i}"] for i in idx]
-        poses = [data[f"pose{i}"] for i in idx]
-        ground = [data[f"ground{i}"] for i in idx] if all(f"ground{i}" in data.files for i in idx) else None
+        try:
+            frames = [data[f"frame{i}"] for i in idx]
+            poses = [data[f"pose{i}"] for i in idx]
+            ground = [data[f"ground{i}"] for i in idx] if all(f"ground{i}" in data.files for i in idx) else None
+        except (OSError, ValueError, EOFError) as err:   # a corrupt member (CRC, truncation, object array)
+            raise ValueError(f"{path}: unreadable array ({err})") from None
     return frames, poses, ground
 
 
 def run(args) -> int:
     frames, poses, ground = read_sample_npz(args.input)
     model = load_model(args, args.model, num_frames=args.num_frames)
-    flow = model.predict(frames, poses, ground)
+    try:
+        flow = model.predict(frames, poses, ground)
+    except ValueError as err:   # the sample's content: name the file it came from
+        raise ValueError(f"{args.input}: {err}") from None
     out = args.output if args.output.suffix == ".npy" else args.output.with_suffix(".npy")
     with atomic_path(out) as tmp, open(tmp, "wb") as fh:
         np.save(fh, flow)

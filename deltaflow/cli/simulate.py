@@ -13,14 +13,14 @@ def register(subparsers) -> None:
         description="Procedural street scenes ray-cast by a rotating multi-beam LiDAR, written as "
                     "OUT_DIR/<log_id>/ exactly like raw AV2 sensor logs (sweeps, poses, calibration, "
                     "cuboids, map). OUT_DIR is what `deltaflow preprocess av2` takes. Sweeps are 100 ms apart.")
-    p.add_argument("out_dir", type=Path)
+    p.add_argument("out_dir", type=Path, help="folder to write the raw logs to (one AV2-layout folder per log)")
     p.add_argument("--logs", type=int, default=2, help="number of logs (default 2)")
     p.add_argument("--frames", type=int, default=150, help="sweeps per log (default 150 = 15 s)")
     p.add_argument("--seed", type=int, default=0, help="the same seed gives the same logs, byte for byte")
     p.add_argument("--preset", default="av2", choices=list_presets(), help="LiDAR rig and scene (default av2)")
     p.add_argument("--motion-distortion", action="store_true",
                    help="rolling shutter: per-point firing times in offset_ns, moving agents rendered at them")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and CI)")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.set_defaults(func=run)
 

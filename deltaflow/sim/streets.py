@@ -60,15 +60,6 @@ def make_uuid(rng: np.random.Generator) -> str:
 
 # --- footprints and collision checks ---------------------------------------------------------------
 
-@dataclass
-class _Footprints:
-    """Oriented rectangles over time: centres (T, K, 2), yaws (T, K), half sizes (K, 2)."""
-
-    center: np.ndarray
-    yaw: np.ndarray
-    half: np.ndarray
-
-
 def _overlap(cA, yA, hA, cB, yB, hB) -> np.ndarray:
     """Separating-axis test for oriented rectangles (broadcasting); True where they overlap."""
     axes_A = np.stack([np.stack([np.cos(yA), np.sin(yA)], -1), np.stack([-np.sin(yA), np.cos(yA)], -1)], -2)
