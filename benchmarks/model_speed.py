@@ -5,12 +5,15 @@ than 5 frames, further history frames are made the way the fixture made its own 
 earlier ego poses extrapolated backwards, 7 % dropout, 1 cm jitter; seeded).
 
     python benchmarks/model_speed.py [--preset deltaflow-av2-leaderboard] [--frames 2 5 10 15] [--repeats 25]
+                                     [--load K] [--thread-policy auto|fixed] [--no-contention]
 
 Peak memory: each frame count in a fresh subprocess, so that its peak is its own. Latency: all frame
 counts in one process, interleaved round by round (this machine's speed drifts by ±10 % over tens of
 seconds, which made ratios of runs made a minute apart swing by ±0.1); the runtime ratio is that of
-the best rounds (noise only adds time), with the median of the per-round ratios beside it. Prints a
-table and, last, one JSON line.
+the best rounds (noise only adds time), with the median of the per-round ratios beside it. Then the
+``contention`` section (benchmarks/contention.py): 5 frames alone, beside K CPU-bound processes (default:
+one per core) and beside a PyTorch process running small operations, at the default thread count and at
+one thread. Prints the tables, the load average beside the figures, and, last, one JSON line.
 """
 from __future__ import annotations
 
@@ -123,7 +126,7 @@ def time_all(preset: str, frame_counts: list[int], rounds: int) -> dict:
     backbone = {n: [] for n in frame_counts}
     with torch.no_grad():
         outs = {}
-        for _ in range(2):  # warm-up
+        for _ in range(2):  # warm-up (model(batch) runs under the thread policy; model.backbone does not)
             for n, (model, batch, _) in cases.items():
                 outs[n] = model(batch)
         for r in range(rounds):
@@ -147,8 +150,14 @@ def main() -> None:
     ap.add_argument("--preset", default="deltaflow-av2-leaderboard")
     ap.add_argument("--frames", type=int, nargs="+", default=[2, 5, 10, 15])
     ap.add_argument("--repeats", type=int, default=25, help="interleaved rounds (each runs every frame count once)")
+    ap.add_argument("--load", type=int, default=None, help="CPU-bound neighbours of the contention section (default: cores)")
+    ap.add_argument("--thread-policy", choices=("auto", "fixed"), default="auto", help="deltaflow's thread policy")
+    ap.add_argument("--no-contention", action="store_true", help="skip the contention section")
     ap.add_argument("--_memory", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    from deltaflow.ops.threads import set_thread_policy
+
+    set_thread_policy(args.thread_policy)
     if not FIXTURE.exists():
         sys.exit(f"{FIXTURE} not found: this benchmark needs ../shared beside the repository")
     if args._memory:
@@ -161,6 +170,9 @@ def main() -> None:
         res = subprocess.run([sys.executable, __file__, "--preset", args.preset, "--_memory", str(n)],
                              capture_output=True, text=True, check=True)
         rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
+    import os
+
+    print(f"load average before timing: {os.getloadavg()[0]:.2f} (1 min), thread policy {args.thread_policy}")
     timing = time_all(args.preset, args.frames, args.repeats)
     roof = dense_matmul_gflops()
     t2 = timing["forward"][2]
@@ -196,7 +208,15 @@ def main() -> None:
     if five:
         print(f"5 frames: {five['latency_s']:.3f} s (target ≤ 0.6 s), peak forward memory "
               f"{five['peak_forward_mb']:.0f} MB (target ≤ 600 MB)")
-    print(json.dumps({"preset": args.preset, "dense_matmul_gflops_per_s": roof, "rows": rows}))
+    contention = None
+    if not args.no_contention:
+        from contention import print_table, run_contention
+
+        contention = run_contention(args.load, policy=args.thread_policy, preset=args.preset)
+        print_table(contention)
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
+    print(json.dumps({"preset": args.preset, "dense_matmul_gflops_per_s": roof, "rows": rows,
+                      "contention": contention}))
 
 
 if __name__ == "__main__":

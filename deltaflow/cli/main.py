@@ -12,6 +12,8 @@ COMMANDS = [
     "predict",
     "train",
     "eval",
+    "submit",
+    "validate_submission",
     "simulate",
     "demo",
 ]

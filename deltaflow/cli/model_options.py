@@ -3,6 +3,7 @@ and the one place that loads it and prints where its weights came from."""
 from __future__ import annotations
 
 from deltaflow.geometry import EGO_PRECISIONS
+from deltaflow.ops.threads import THREAD_POLICIES
 
 
 def add_model_options(p) -> None:
@@ -10,6 +11,9 @@ def add_model_options(p) -> None:
     p.add_argument("--ego-precision", choices=EGO_PRECISIONS, default=None,
                    help="float64: exact ego motion (the model's default); reference: the reference's float32 "
                         "arithmetic, to reproduce a reference checkpoint's outputs on every point")
+    p.add_argument("--thread-policy", choices=THREAD_POLICIES, default="auto",
+                   help="auto (default): each forward runs only on the cores other processes leave free (fast on a "
+                        "busy machine); fixed: always torch's thread count")
 
 
 def model_overrides(args, **more) -> dict:
@@ -22,7 +26,9 @@ def model_overrides(args, **more) -> dict:
 def load_model(args, source, **overrides):
     """``deltaflow.load(source)`` with the command's options; prints the weights' provenance."""
     import deltaflow
+    from deltaflow.ops.threads import set_thread_policy
 
+    set_thread_policy(args.thread_policy)   # this command's process only
     model = deltaflow.load(source, device=args.device, **model_overrides(args, **overrides))
     if model.weights is not None:
         print(model.weights.report())

@@ -172,7 +172,11 @@ class SceneFlowEvaluator:
     def compute(self) -> dict:
         """Plain dict: "threeway" {FD, FS, BS, mean, IoU}, "bucketed" {"dynamic", "static", …},
         "av2" (every av2 results_to_dict figure by its av2 name), "bucketed_table", settings.
-        NaN where a class or subset is empty, as the official tools report it."""
+        NaN where a class or subset is empty, as the official tools report it; a ValueError when no
+        frame was added (all-NaN figures would look like a result)."""
+        if self.num_frames == 0:
+            raise ValueError("SceneFlowEvaluator.compute(): no frame was added; call add_frame() or "
+                             "add_batch() first (a frame rejected with an error is not counted)")
         res = {"protocol": self.protocol, "flow_convention": self.flow_convention,
                "threeway_float16": self.threeway_float16, "num_frames": self.num_frames}
         if "threeway" in self.metrics:

@@ -22,6 +22,7 @@ import json
 import math
 import re
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -187,8 +188,10 @@ def validate_submission(path: str | Path, version: str,
                     meta = json.loads(zf.read(V2_METADATA))
                     if not isinstance(meta, dict) or not isinstance(meta.get(V2_SUPERVISED_KEY), bool):
                         problems.append(f'{V2_METADATA} must be an object with a boolean "{V2_SUPERVISED_KEY}"')
-                except json.JSONDecodeError as err:
+                except (json.JSONDecodeError, UnicodeDecodeError) as err:
                     problems.append(f"{V2_METADATA} is not JSON: {err}")
+                except (zipfile.BadZipFile, zlib.error, EOFError) as err:   # a corrupt member
+                    problems.append(f"{V2_METADATA}: unreadable ({err})")
         pattern, columns = (_V2_NAME, V2_COLUMNS) if version == "v2" else (_V1_NAME, V1_COLUMNS)
         for name in names:
             if version == "v2" and name == V2_METADATA:

@@ -1,4 +1,4 @@
-"""Evaluate predictions over preprocessed HDF5 logs: frames → predictions → evaluator / submission.
+"""Frames of preprocessed HDF5 logs with their predictions, for the evaluator and the archives.
 
 Predictions come from a dataset stored in each timestamp group (``--predictions NAME``; total flow
 by default, metres per frame, like ``flow``) or from a model (``deltaflow.load(source)``;
@@ -9,26 +9,20 @@ clamped to the first frame of the log as the training data does). Files are read
 Ego motion of frame i: the stored ``ego_motion`` (what the labels were made with) when the group has
 it, else ``inv(pose_{i+1}) @ pose_i`` in float64.
 
-Resumable: with a ``state_path`` the accumulated sums and the list of finished frames are saved
-(atomically) every ``save_every`` frames; a rerun with the same settings continues from there.
+The runs that use these frames (metrics with a resume state, archives) are in evaluate.py.
 """
 from __future__ import annotations
 
-import json
-import pickle
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable, Iterator
 
 import h5py
 import numpy as np
 
-from deltaflow.atomic_write import write_bytes
 from deltaflow.data import schema
 from deltaflow.data.h5io import LogReader
 from deltaflow.data.index import FrameIndex
 from deltaflow.geometry import inverse_se3
-from deltaflow.metrics.evaluator import SceneFlowEvaluator
 
 MASK_MODES = ("auto", "eval_mask", "non_ground", "all")
 
@@ -142,26 +136,6 @@ def iter_frames(index: FrameIndex, entries: list[tuple[int, int]], predictions: 
     finally:
         for old in readers.values():
             old.close()
-
-
-# ----------------------------------------------------------------------------- resumable state
-
-def save_state(path: Path, evaluator: SceneFlowEvaluator, done: list[str], settings: dict) -> None:
-    write_bytes(path, pickle.dumps({"settings": settings, "done": list(done), "threeway": evaluator.threeway,
-                                    "bucketed": evaluator.bucketed, "num_frames": evaluator.num_frames}))
-
-
-def load_state(path: Path, evaluator: SceneFlowEvaluator, settings: dict) -> set[str]:
-    """Restore the sums of a previous run with identical settings; returns its finished frame ids."""
-    with open(path, "rb") as fh:
-        state = pickle.load(fh)
-    if state["settings"] != settings:
-        diff = {k: (state["settings"].get(k), v) for k, v in settings.items() if state["settings"].get(k) != v}
-        raise ValueError(f"{path}: saved evaluation state has other settings {json.dumps(diff, default=str)}; "
-                         f"delete it or pass the same options")
-    evaluator.threeway, evaluator.bucketed = state["threeway"], state["bucketed"]
-    evaluator.num_frames = state["num_frames"]
-    return set(state["done"])
 
 
 def expected_submission_rows(index: FrameIndex, version: str) -> dict[str, dict[int, int]]:

@@ -9,6 +9,7 @@ from torch import nn
 
 from deltaflow.data.batch import FlowPrediction, Frames, offsets_from_counts
 from deltaflow.geometry import check_rigid
+from deltaflow.ops.threads import forward_threads
 
 
 class SceneFlowModel(nn.Module):
@@ -34,6 +35,14 @@ class SceneFlowModel(nn.Module):
     def forward(self, frames: Frames) -> FlowPrediction:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def __call__(self, *args, **kwargs):
+        # The thread policy (deltaflow/ops/threads.py): on the CPU, a forward runs on the cores that
+        # other processes leave free; torch's thread count is restored when it returns.
+        if self.device.type != "cpu":
+            return super().__call__(*args, **kwargs)
+        with forward_threads():
+            return super().__call__(*args, **kwargs)
+
     def remember(self, out: FlowPrediction) -> None:
         """What ``predict`` keeps of its last call (``forward`` itself changes no state)."""
         self.last_num_delta_voxels = int(out.num_delta_voxels)
@@ -51,7 +60,7 @@ class SceneFlowModel(nn.Module):
         was_training = self.training
         self.eval()
         try:
-            out = self.forward(batch.to(self.device))
+            out = self(batch.to(self.device))
         finally:
             self.train(was_training)
         self.remember(out)

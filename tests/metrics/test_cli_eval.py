@@ -1,4 +1,5 @@
-"""``deltaflow eval`` on a small HDF5 log written here, checked against the official evaluators."""
+"""``deltaflow eval``/``submit``/``validate-submission`` on a small HDF5 log written here, checked against
+the official evaluators."""
 from __future__ import annotations
 
 import io
@@ -11,62 +12,17 @@ import pytest
 
 from deltaflow.cli.main import main
 from deltaflow.data import schema
-from deltaflow.data.h5io import LogWriter
 from deltaflow.metrics.leaderboard import SubmissionV2Writer, validate_submission
 
+from .logs import EVAL_POSITIONS, LOG_ID, NUM_SWEEPS, write_log
 from .official import av2_threeway, bucketed_official
-
-NUM_SWEEPS = 7
-EVAL_POSITIONS = (0, 5)
-LOG_ID = "log-a"
-
-
-def _yaw(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-
-
-def _write_log(path, rng):
-    """7 sweeps, ego driving ~1 m/frame while turning; cars/pedestrians moving; predictions = GT + noise."""
-    poses = []
-    for i in range(NUM_SWEEPS):
-        T = np.eye(4)
-        T[:3, :3] = _yaw(0.02 * i)
-        T[:3, 3] = [1.0 * i + 100, 0.3 * i, 0.0]
-        poses.append(T)
-    frames = {}
-    with LogWriter(path, {schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION, schema.ATTR_FRAME: "ego",
-                          schema.ATTR_UNITS: "m", schema.ATTR_FRAME_RATE: 10.0}) as w:
-        for i in range(NUM_SWEEPS):
-            n = int(rng.integers(250, 400))
-            points = rng.uniform(-50, 50, size=(n, 3)).astype(np.float32)
-            points[:, 2] = rng.uniform(-2, 2, n)
-            arrays = {schema.LIDAR: points, schema.POSE: poses[i], schema.GROUND_MASK: points[:, 2] < -1.5}
-            if i + 1 < NUM_SWEEPS:
-                ego1_SE3_ego0 = np.linalg.inv(poses[i + 1]) @ poses[i]
-                p = points.astype(np.float64)
-                ego = p @ ego1_SE3_ego0[:3, :3].T + ego1_SE3_ego0[:3, 3] - p
-                category = rng.choice([0, 0, 19, 17, 5, 3], size=n).astype(np.uint8)
-                residual = np.zeros((n, 3))
-                moving = (category != 0) & (rng.uniform(size=n) < 0.7)
-                residual[moving] = rng.normal(0, 0.6, size=(moving.sum(), 3))
-                gt = (ego + residual).astype(np.float32)
-                pred = (gt + rng.normal(0, 0.05, size=(n, 3))).astype(np.float32)
-                arrays.update({schema.FLOW: gt, schema.FLOW_IS_VALID: rng.uniform(size=n) > 0.03,
-                               schema.FLOW_CATEGORY: category, schema.FLOW_INSTANCE: np.zeros(n, np.int16),
-                               schema.EGO_MOTION: ego1_SE3_ego0, "pred": pred})
-                if i in EVAL_POSITIONS:
-                    arrays[schema.EVAL_MASK] = (np.abs(points[:, :2]) <= 45).all(axis=1) & ~arrays[schema.GROUND_MASK]
-                frames[i] = arrays
-            w.add_frame(1000 + 100 * i, arrays)
-    return frames
 
 
 @pytest.fixture()
 def log_dir(tmp_path):
     d = tmp_path / "data"
     d.mkdir()
-    frames = _write_log(d / f"{LOG_ID}.h5", np.random.default_rng(0))
+    frames = write_log(d / f"{LOG_ID}.h5", np.random.default_rng(0))
     return d, frames
 
 
@@ -128,8 +84,8 @@ def test_eval_missing_prediction_dataset_names_file_and_frame(log_dir, capsys):
 def test_write_v2_submission_and_validate(log_dir, tmp_path, capsys):
     data, frames = log_dir
     archive = tmp_path / "sub_v2.zip"
-    assert main(["eval", str(data), "--predictions", "pred", "--write-submission", "v2",
-                 "--submission", str(archive), "--supervised"]) == 0
+    assert main(["submit", str(data), "--predictions", "pred", "--format", "v2",
+                 "-o", str(archive), "--supervised"]) == 0
     assert "validated (v2)" in capsys.readouterr().out
     with zipfile.ZipFile(archive) as zf:
         names = sorted(zf.namelist())
@@ -143,14 +99,14 @@ def test_write_v2_submission_and_validate(log_dir, tmp_path, capsys):
     assert table.column("flow_ty_m").to_numpy().dtype == np.float16
     np.testing.assert_array_equal(table.column("flow_ty_m").to_numpy(), want[:, 1])
     assert table.column("is_valid").to_numpy(zero_copy_only=False).all()
-    assert main(["eval", "--validate-submission", str(archive), "--submission-format", "v2", str(data)]) == 0
+    assert main(["validate-submission", str(archive), "--format", "v2", str(data)]) == 0
 
 
 def test_write_v1_submission(log_dir, tmp_path, capsys):
     data, frames = log_dir
     archive = tmp_path / "sub_v1.zip"
-    assert main(["eval", str(data), "--predictions", "pred", "--write-submission", "v1",
-                 "--submission", str(archive)]) == 0
+    assert main(["submit", str(data), "--predictions", "pred", "--format", "v1",
+                 "-o", str(archive)]) == 0
     with zipfile.ZipFile(archive) as zf:
         assert sorted(zf.namelist()) == [f"{LOG_ID}/1000.feather", f"{LOG_ID}/1500.feather"]
         table = feather.read_table(io.BytesIO(zf.read(f"{LOG_ID}/1500.feather")))

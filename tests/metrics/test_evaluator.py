@@ -240,3 +240,17 @@ def test_bucketed_only_mode_gives_the_same_figures():
     assert _run([f], metrics=("threeway",))["threeway"] == pytest.approx(full["threeway"], nan_ok=True)
     with pytest.raises(ValueError, match="metrics must be"):
         SceneFlowEvaluator(metrics=("epe",))
+
+
+def test_compute_without_frames_is_an_error_not_nan_figures():
+    with pytest.raises(ValueError, match=r"no frame was added; call add_frame\(\) or add_batch\(\) first"):
+        SceneFlowEvaluator().compute()
+    # A frame rejected with an error is not counted either.
+    ev = SceneFlowEvaluator()
+    f = _frame([[1, 0, 0]], np.zeros((1, 3)), np.zeros((1, 3)), [0])
+    with pytest.raises(ValueError, match="pred_flow"):
+        ev.add_frame(**dict(f, pred_flow=np.zeros((2, 3))))
+    with pytest.raises(ValueError, match="no frame was added"):
+        ev.compute()
+    ev.add_frame(**f)
+    assert ev.compute()["num_frames"] == 1

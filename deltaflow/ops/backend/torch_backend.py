@@ -141,17 +141,15 @@ def planned_conv(feats, wk, plan: PairPlan) -> torch.Tensor:
 
 
 def _streamed_conv(feats, wk, plan: PairPlan) -> torch.Tensor:
-    """Inference: offset by offset (gather, GEMM, ``index_add_``), which keeps the working set in
-    cache and memory at one offset's rows; measured steadier and faster than the chunked products at
-    the leaderboard's 37k voxels (the products pay off in training, where backward reuses them)."""
+    """Inference, per chunk of offsets: one gather of the pairs' input rows, one GEMM per offset into one
+    products buffer, one ``index_add_`` of all of them. ``index_add_`` adds its rows in index order, and
+    the pairs are offset-major, so every output row sums the same terms in the same order as one
+    ``index_add_`` per offset did — the same bits — with a third of the parallel regions (each one a
+    barrier that a busy machine stretches)."""
     centre = plan.centre
     out = feats @ wk[centre] if centre >= 0 else feats.new_zeros((plan.n_out, wk.shape[2]))
     for chunk in plan.chunks:
-        start = 0
-        for k, n in zip(chunk.offsets, chunk.sizes):
-            rows = slice(start, start + n)
-            out.index_add_(0, chunk.scatter_rows[rows], feats.index_select(0, chunk.gather_rows[rows]) @ wk[k])
-            start += n
+        out.index_add_(0, chunk.scatter_rows, chunk.per_offset_mm(feats.index_select(0, chunk.gather_rows), wk))
     return out
 
 

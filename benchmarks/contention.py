@@ -1,0 +1,154 @@
+"""ΔFlow latency on a busy CPU: alone, beside K CPU-bound processes, and beside one other PyTorch process
+running small operations — at torch's default thread count and at one thread, under the thread policy
+(deltaflow/ops/threads.py; ``--thread-policy fixed`` measures torch's plain behaviour).
+
+    python benchmarks/contention.py [--load K] [--repeats 5] [--thread-policy auto|fixed]
+
+The neighbours are started and stopped here and stop by themselves after ``--max-seconds``. Each
+condition times ``model.predict`` (the public path) on the real AV2 pair + history at 5 frames of the
+leaderboard preset; latency = median of the repeats after one warm-up. ``model_speed.py`` prints the
+same table as its ``contention`` section.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+TARGET_SLOWDOWN = 3.0   # a fair share of 2 cores is 2×
+
+
+def _cpu_bound(stop, deadline: float) -> None:
+    x = 0
+    while not stop.is_set() and time.time() < deadline:
+        for i in range(20000):
+            x += i * i
+
+
+def _torch_small_ops(stop, deadline: float) -> None:
+    """Another PyTorch process at its default thread count, as a data worker or a second model runs."""
+    import torch
+
+    g = torch.Generator().manual_seed(0)
+    feats, w = torch.randn(20000, 32, generator=g), torch.randn(32, 32, generator=g)
+    idx = torch.randint(0, 20000, (20000,), generator=g)
+    out = torch.zeros(20000, 32)
+    while not stop.is_set() and time.time() < deadline:
+        out.index_add_(0, idx, feats.index_select(0, idx) @ w)
+
+
+class Neighbours:
+    """K processes of one kind, bounded in time, stopped on exit."""
+
+    def __init__(self, kind: str, count: int, max_seconds: float):
+        self.kind, self.count, self.max_seconds = kind, count, max_seconds
+
+    def __enter__(self):
+        ctx = mp.get_context("spawn")
+        self.stop = ctx.Event()
+        target = _cpu_bound if self.kind == "cpu" else _torch_small_ops
+        deadline = time.time() + self.max_seconds
+        self.procs = [ctx.Process(target=target, args=(self.stop, deadline), daemon=True) for _ in range(self.count)]
+        for p in self.procs:
+            p.start()
+        time.sleep(1.0 if self.kind == "torch" else 0.3)   # let them get going (torch import)
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        for p in self.procs:
+            p.join(timeout=10)
+            if p.is_alive():
+                p.terminate()
+
+
+def _latency(model, frames, poses, threads: int, repeats: int) -> float:
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        model.predict(frames, poses)   # warm-up
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            model.predict(frames, poses)
+            times.append(time.perf_counter() - t)
+    finally:
+        torch.set_num_threads(before)
+    return statistics.median(times)
+
+
+def run_contention(load: int | None = None, repeats: int = 5, policy: str = "auto", max_seconds: float = 240.0,
+                   preset: str = "deltaflow-av2-leaderboard") -> dict:
+    import torch
+
+    import deltaflow
+    from deltaflow.ops.threads import set_thread_policy
+    from model_speed import make_frames
+
+    set_thread_policy(policy)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    load = cores if load is None else load
+    default_threads = torch.get_num_threads()
+    torch.manual_seed(0)
+    model = deltaflow.load(preset, device="cpu")
+    frames, poses = make_frames(5)
+    conditions = [("alone", None, 0), (f"{load} CPU-bound", "cpu", load), ("1 PyTorch small-ops", "torch", 1)]
+    rows = []
+    for name, kind, count in conditions:
+        row = {"condition": name, "load_average_before": os.getloadavg()[0]}
+        if kind is None:
+            for threads in (default_threads, 1):
+                row[f"t{threads}"] = _latency(model, frames, poses, threads, repeats)
+        else:
+            with Neighbours(kind, count, max_seconds):
+                for threads in (default_threads, 1):
+                    row[f"t{threads}"] = _latency(model, frames, poses, threads, repeats)
+        row["load_average_after"] = os.getloadavg()[0]
+        rows.append(row)
+    alone = rows[0]
+    for row in rows:
+        row["slowdown_default"] = row[f"t{default_threads}"] / alone[f"t{default_threads}"]
+        row["slowdown_1"] = row["t1"] / alone["t1"]
+        row["default_not_slower_than_1"] = row[f"t{default_threads}"] <= row["t1"] * 1.05   # 5 % timing noise
+        row["meets_target"] = (row["slowdown_default"] <= TARGET_SLOWDOWN) and row["default_not_slower_than_1"]
+    return {"preset": preset, "frames": 5, "policy": policy, "cores": cores, "default_threads": default_threads,
+            "repeats": repeats, "rows": rows}
+
+
+def print_table(res: dict) -> None:
+    d = res["default_threads"]
+    print(f"contention: {res['preset']}, 5 frames, thread policy {res['policy']}, {res['cores']} cores, "
+          f"median of {res['repeats']} predicts per cell (load average before → after each condition)")
+    print(f"{'condition':<22} {f'{d} threads s':>12} {'1 thread s':>11} {f'slowdown@{d}':>12} {'slowdown@1':>11} "
+          f"{'target':>7} {'load avg':>12}")
+    for r in res["rows"]:
+        ok = "–" if r["condition"] == "alone" else ("ok" if r["meets_target"] else "MISS")
+        print(f"{r['condition']:<22} {r[f't{d}']:>12.3f} {r['t1']:>11.3f} {r['slowdown_default']:>12.2f} "
+              f"{r['slowdown_1']:>11.2f} {ok:>7} {r['load_average_before']:>5.2f} → {r['load_average_after']:<5.2f}")
+    print(f"target: slowdown at {d} threads ≤ {TARGET_SLOWDOWN:g}× beside {res['cores']} CPU-bound processes and "
+          f"beside a PyTorch neighbour, and {d} threads never slower than 1 thread")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--load", type=int, default=None, help="CPU-bound neighbours (default: the number of cores)")
+    ap.add_argument("--repeats", type=int, default=5, help="timed predicts per cell (median)")
+    ap.add_argument("--thread-policy", choices=("auto", "fixed"), default="auto", help="deltaflow's thread policy")
+    ap.add_argument("--max-seconds", type=float, default=240.0, help="each neighbour stops by itself after this")
+    args = ap.parse_args()
+    res = run_contention(args.load, args.repeats, args.thread_policy, args.max_seconds)
+    print_table(res)
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()

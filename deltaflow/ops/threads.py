@@ -1,0 +1,116 @@
+"""How many CPU threads a forward pass uses: the thread policy.
+
+A forward pass of these sparse networks is thousands of small parallel regions (gathers, small GEMMs,
+scatter-adds), each ending in a barrier that waits for every intra-op thread. When other processes hold
+the cores (data-loader workers, a second model, a shared server) the barrier waits for the scheduler to
+run a descheduled thread, and a 0.4 s forward became 1.3–45 s, slower than the same forward on one
+thread. So, by default (policy ``"auto"``), each forward counts the cores that other processes are using
+right now (the kernel's count of runnable tasks, less this process's own) and runs on at most the cores
+that are free, never fewer than one, never more than ``torch.get_num_threads()``; torch's setting is
+restored when the forward ends. Results do not depend on the thread count (every reduction here is
+ordered; tests check it bit for bit). ``"fixed"`` leaves torch's thread count alone.
+
+The policy is the explicit knob ``deltaflow.ops.threads.set_thread_policy`` (or the ``thread_policy``
+context manager); nothing is changed at import.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Literal
+
+import torch
+
+ThreadPolicy = Literal["auto", "fixed"]
+THREAD_POLICIES: tuple[str, ...] = ("auto", "fixed")
+
+_policy: ThreadPolicy = "auto"
+
+
+def set_thread_policy(policy: ThreadPolicy) -> None:
+    """``"auto"`` (default): each forward uses the free cores only; ``"fixed"``: torch's thread count as set."""
+    global _policy
+    if policy not in THREAD_POLICIES:
+        raise ValueError(f"thread policy must be one of {THREAD_POLICIES}, got {policy!r}")
+    _policy = policy
+
+
+def get_thread_policy() -> ThreadPolicy:
+    return _policy
+
+
+@contextlib.contextmanager
+def thread_policy(policy: ThreadPolicy) -> Iterator[None]:
+    """Run a block under ``policy``, then restore the previous one."""
+    previous = get_thread_policy()
+    set_thread_policy(policy)
+    try:
+        yield
+    finally:
+        set_thread_policy(previous)
+
+
+def _usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def runnable_elsewhere() -> int | None:
+    """Tasks of other processes running or waiting for a core right now (None where the kernel does not
+    tell: not Linux). ``procs_running`` of /proc/stat counts every runnable task, ours included."""
+    try:
+        text = Path("/proc/stat").read_text()
+    except OSError:
+        return None
+    total = next((int(line.split()[1]) for line in text.splitlines() if line.startswith("procs_running")), None)
+    if total is None:
+        return None
+    ours = 0
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            # state is the field after the parenthesised name, which may itself hold spaces
+            ours += (task / "stat").read_text().rsplit(")", 1)[1].split()[0] == "R"
+        except (OSError, IndexError):
+            continue
+    return max(0, total - max(ours, 1))
+
+
+def threads_for_forward() -> int:
+    """Threads the next forward should use under the current policy."""
+    requested = torch.get_num_threads()
+    if _policy == "fixed" or requested <= 1:
+        return requested
+    others = runnable_elsewhere()
+    if others is None:
+        return requested
+    return max(1, min(requested, _usable_cores() - others))
+
+
+@contextlib.contextmanager
+def forward_threads() -> Iterator[int]:
+    """The thread count of one forward under the policy; torch's own setting is restored afterwards."""
+    requested = torch.get_num_threads()
+    n = threads_for_forward()
+    if n == requested:
+        yield n
+        return
+    torch.set_num_threads(n)
+    try:
+        yield n
+    finally:
+        torch.set_num_threads(requested)
+
+
+def describe_thread_policy() -> str:
+    """One line for ``deltaflow info``."""
+    requested = torch.get_num_threads()
+    if _policy == "fixed":
+        return f"fixed: {requested} thread(s) per forward (torch.get_num_threads())"
+    others = runnable_elsewhere()
+    now = "" if others is None else f"; now {threads_for_forward()} ({others} task(s) of other processes running)"
+    return (f"auto: up to {requested} thread(s) per forward, only on cores that other processes leave free"
+            f"{now}")
