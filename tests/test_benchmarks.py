@@ -1,0 +1,32 @@
+"""The GPU check stays runnable without a GPU: its sections on the CPU (tests/benchmarks mirror nothing
+else: benchmarks print figures, these tests only keep the scripts working)."""
+import sys
+
+import pytest
+
+from tests.conftest import REPO
+
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+
+@pytest.fixture(scope="module")
+def gpu_check(fixtures_dir):
+    import gpu_check
+
+    return gpu_check
+
+
+def test_gpu_check_sections_run_on_cpu(gpu_check):
+    import torch
+
+    torch.manual_seed(0)
+    parity = gpu_check.backend_parity("cpu")
+    if "skipped" not in parity:
+        assert parity["same_sites"] and parity["backbone_max_abs_diff"] <= 1e-5 and parity["flow_max_abs_diff"] <= 1e-5
+    rows = {r["fixture"]: r for r in gpu_check.fixture_parity("cpu")}
+    assert set(rows) == {"deltaflow_small_5f", "deltaflow_lb_small_5f", "flow4d_5f", "deflow_2f"}
+    assert all(r["points_over_1e-4"] == 0 and r["max_abs_diff"] <= 1e-4 for r in rows.values())
+    lat = gpu_check.latency("cpu", repeats=1)
+    assert lat["median_ms_per_frame"] > 0
+    mem = gpu_check.training_memory("cpu", (2,))
+    assert mem["frames"][2]["peak_mb"] is None and mem["frames"][2]["step_s"] > 0
