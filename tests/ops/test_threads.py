@@ -17,11 +17,12 @@ def per_offset_conv(feats, wk, in_idx, out_idx, n_out, centre):
     return out
 
 
-@pytest.mark.parametrize("chunk", [64, 65536])
-def test_merged_scatter_equals_one_index_add_per_offset(monkeypatch, chunk):
+@pytest.mark.parametrize("chunk, budget", [(64, 2 << 20), (65536, 2 << 20), (65536, 4 * 40 * 700), (65536, 1)])
+def test_merged_scatter_equals_one_index_add_per_offset(monkeypatch, chunk, budget):
     import deltaflow.ops.backend.torch_backend as tb
 
     monkeypatch.setattr(tb, "PAIRS_PER_CHUNK", chunk)
+    monkeypatch.setattr(tb, "INFERENCE_PRODUCT_BYTES", budget)   # one group per chunk … one offset per group
     g = torch.Generator().manual_seed(0)
     n, kvol, centre = 900, 27, 13
     feats = torch.randn(n, 24, generator=g)

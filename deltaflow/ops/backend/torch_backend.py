@@ -22,6 +22,9 @@ from deltaflow.ops.sparse_tensor import SparseTensor
 # threshold at the channel counts of these networks, so their buffers are reused from the heap instead
 # of being page-faulted in anew by every conv (which made one whole-map buffer slower than index_add_).
 PAIRS_PER_CHUNK = 65536
+# Inference products buffer per group of offsets: small enough to come from the heap's free lists (no
+# page faults) and to keep peak memory at today's, large enough for few parallel regions per conv.
+INFERENCE_PRODUCT_BYTES = 2 << 20
 
 
 class _Chunk:
@@ -141,16 +144,44 @@ def planned_conv(feats, wk, plan: PairPlan) -> torch.Tensor:
 
 
 def _streamed_conv(feats, wk, plan: PairPlan) -> torch.Tensor:
-    """Inference, per chunk of offsets: one gather of the pairs' input rows, one GEMM per offset into one
-    products buffer, one ``index_add_`` of all of them. ``index_add_`` adds its rows in index order, and
-    the pairs are offset-major, so every output row sums the same terms in the same order as one
-    ``index_add_`` per offset did — the same bits — with a third of the parallel regions (each one a
-    barrier that a busy machine stretches)."""
+    """Inference, per group of consecutive offsets whose products fit ``INFERENCE_PRODUCT_BYTES``: one
+    gather of the pairs' input rows, one GEMM per offset into one products buffer, one ``index_add_`` of
+    all of them. ``index_add_`` adds its rows in index order, and the pairs are offset-major, so every
+    output row sums the same terms in the same order as one ``index_add_`` per offset did — the same
+    bits — with a third of the parallel regions (each one a barrier that a busy machine stretches)."""
     centre = plan.centre
     out = feats @ wk[centre] if centre >= 0 else feats.new_zeros((plan.n_out, wk.shape[2]))
+    max_pairs = max(1, INFERENCE_PRODUCT_BYTES // (feats.element_size() * wk.shape[2]))
     for chunk in plan.chunks:
-        out.index_add_(0, chunk.scatter_rows, chunk.per_offset_mm(feats.index_select(0, chunk.gather_rows), wk))
+        start = 0
+        for group in _offset_groups(chunk.sizes, max_pairs):
+            n = sum(chunk.sizes[g] for g in group)
+            rows = slice(start, start + n)
+            products = feats.new_empty((n, wk.shape[2]))
+            at = 0
+            gathered = feats.index_select(0, chunk.gather_rows[rows])
+            for g in group:
+                m = chunk.sizes[g]
+                torch.mm(gathered[at:at + m], wk[chunk.offsets[g]], out=products[at:at + m])
+                at += m
+            out.index_add_(0, chunk.scatter_rows[rows], products)
+            start += n
     return out
+
+
+def _offset_groups(sizes: list[int], max_pairs: int) -> list[list[int]]:
+    """Consecutive offset positions grouped so that each group holds at most ``max_pairs`` pairs (an
+    offset larger than that is a group of its own)."""
+    groups, current, pairs = [], [], 0
+    for i, n in enumerate(sizes):
+        if current and pairs + n > max_pairs:
+            groups.append(current)
+            current, pairs = [], 0
+        current.append(i)
+        pairs += n
+    if current:
+        groups.append(current)
+    return groups
 
 
 def _plan(x: SparseTensor, key: tuple, in_idx, out_idx, n_in: int, n_out: int, centre: int = -1) -> PairPlan:
