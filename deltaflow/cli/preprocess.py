@@ -4,14 +4,74 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+CHECKS_HELP = """\
+checks (every error is one line naming the file, the frame and the field; a log that fails leaves no
+output file):
+  sweeps must have strictly increasing times, no two closer than half the log's nominal period (the
+  median interval); a step over 1.5 x the nominal period is a gap (dropped sweeps): the log is split
+  into segments there and no pair, flow label, ego motion or history window crosses a gap (the last
+  sweep before a gap gets no label, like the last sweep of a log). Points with coordinates beyond
+  5 km, or all zero, are an error."""
+
+AV2_EPILOG = CHECKS_HELP + """
+  AV2 poses: identical repeated rows of city_SE3_egovehicle.feather are merged; two different rows for
+  one timestamp, a non-unit quaternion, or a sweep without a pose row are errors (a pose file that
+  lacks a sweep is truncated or from another log: nothing is guessed). A sweep with NaN/Inf points
+  is an error."""
+
+FOLDER_DESCRIPTION = """\
+Your own point files + poses -> one HDF5 log (points, ground mask, poses, ego motion; no flow labels).
+
+point files (one per frame, points in that frame's sensor/ego frame, metres):
+  .npy   (N, >=3) array, columns x, y, z first (any float or int type), or a structured array with
+         fields x, y, z
+  .bin   raw little-endian records, one float type, as --bin-layout says (default KITTI: x, y, z,
+         intensity as float32 = 16 bytes per point); the file size must be a whole number of records
+         and the records must look like the layout (a 5-column file is not read as 4 columns); the
+         error says which layout the bytes look like instead
+  .ply   ascii or binary_little/big_endian, vertex properties x, y, z (others ignored)
+  .pcd   DATA ascii or binary (not binary_compressed), fields x, y, z (others ignored)
+  Rows with NaN/Inf (no-return points) are dropped and counted; a frame with more than 90 % of them
+  is an error.
+
+frame order: numeric order of the file stems when all are integers (000000.bin, 1697000000123.pcd;
+  the stem is then the frame key and its time); else, when all are one prefix + a number (scan_7,
+  scan_10), the order of those numbers; else the order of the names. Two files with one number are an
+  error. Numbered frames are checked for gaps (see checks).
+
+poses (DIR/poses.txt or DIR/poses.npy, or --poses FILE), world_SE3_ego per frame, each rigid:
+  .npy   shape (F, 4, 4), (F, 3, 4) or (F, 12), in frame order
+  text   one line per frame in frame order: 12 numbers (3x4 row-major, KITTI poses.txt) or 16 (4x4),
+         separated by spaces or commas; or the frame stem then 12 or 16 numbers (lines matched by stem;
+         a stem repeated with the same pose is merged, with another pose an error). Lines starting
+         with # are comments."""
+
+BIN_LAYOUT_HELP = (
+    "layout of the records of .bin files: comma-separated column names, which must include x, y and z "
+    "(other names are read and ignored; '_' marks an unused column), then optionally ':' and the float "
+    "type of every column: float32 (default), float64 or float16, little-endian. Default "
+    "x,y,z,intensity:float32 (KITTI); e.g. x,y,z,intensity,ring (nuScenes .pcd.bin) or x,y,z,i,t:float64"
+)
+
+FOLDER_EPILOG = CHECKS_HELP + """
+
+examples:
+  deltaflow preprocess folder scans/ out/ --poses trajectory.txt
+  deltaflow preprocess folder scans/ out/scans.h5 --bin-layout x,y,z,intensity,ring
+  deltaflow preprocess folder scans/ out/ --bin-layout x,y,z,i,t:float64 --frame-rate 20"""
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("preprocess", help="raw data → one HDF5 file per log")
-    sub = p.add_subparsers(dest="source", metavar="SOURCE")
+    sub = p.add_subparsers(dest="source", metavar="SOURCE", help="what the raw data is: av2 or folder")
 
-    a = sub.add_parser("av2", help="Argoverse 2 sensor logs (a folder of log folders, e.g. .../sensor/val)")
-    a.add_argument("raw_dir", type=Path)
-    a.add_argument("out_dir", type=Path)
+    a = sub.add_parser("av2", help="Argoverse 2 sensor logs (a folder of log folders, e.g. .../sensor/val)",
+                       description="Raw Argoverse 2 sensor logs -> one HDF5 file per log with ground, GT flow "
+                                   "and labels; resumable (complete logs are skipped) and atomic.",
+                       epilog=AV2_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    a.add_argument("raw_dir", type=Path,
+                   help="folder of AV2 log folders (<log_id>/sensors/lidar/…), e.g. .../sensor/val")
+    a.add_argument("out_dir", type=Path, help="output folder: <log_id>.h5 per log and the index pickles")
     a.add_argument("--workers", type=int, default=1, help="processes (one log each)")
     a.add_argument("--shard", default="0/1", help="i/n: process every n-th log from i (cluster array jobs)")
     a.add_argument("--eval-masks", type=Path, default=None,
@@ -24,22 +84,30 @@ def register(subparsers) -> None:
                    help="keep boxes with num_interior_pts == 0 (2024 bucketed labels; av2 drops them)")
     a.add_argument("--himo", action="store_true", help="velocity-aware box growth for moving objects")
     a.add_argument("--frame-rate", type=float, default=10.0, help="nominal frame rate in Hz (AV2: 10)")
-    a.add_argument("--compression", choices=["gzip", "lzf"], default=None)
+    a.add_argument("--compression", choices=["gzip", "lzf"], default=None,
+                   help="HDF5 compression of the larger arrays (default: none, fastest to read)")
     a.add_argument("--overwrite", action="store_true", help="rewrite logs that are already complete")
-    a.add_argument("--no-progress", action="store_true")
+    a.add_argument("--no-progress", action="store_true", help="no progress bars")
     a.add_argument("--debug", action="store_true", help="show tracebacks")
     a.set_defaults(func=_run_av2)
 
-    f = sub.add_parser("folder", help="a folder of per-frame point files + poses (see deltaflow.data.folder)")
-    f.add_argument("dir", type=Path)
+    f = sub.add_parser("folder", help="a folder of per-frame point files + poses (.npy/.bin/.ply/.pcd)",
+                       description=FOLDER_DESCRIPTION, epilog=FOLDER_EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    f.add_argument("dir", type=Path, help="folder of point files, one per frame (formats above)")
     f.add_argument("out", type=Path, help="output .h5 file (a folder → <folder>/<DIR name>.h5)")
-    f.add_argument("--poses", type=Path, default=None, help="poses file (default DIR/poses.txt or DIR/poses.npy)")
-    f.add_argument("--frame-rate", type=float, default=10.0)
-    f.add_argument("--ground", choices=["ransac", "none"], default="ransac")
-    f.add_argument("--ground-threshold", type=float, default=0.3)
-    f.add_argument("--bin-columns", type=int, default=4, help="float32 values per point in .bin files")
-    f.add_argument("--no-progress", action="store_true")
-    f.add_argument("--debug", action="store_true")
+    f.add_argument("--poses", type=Path, default=None, metavar="FILE",
+                   help="poses file (default DIR/poses.txt or DIR/poses.npy)")
+    f.add_argument("--frame-rate", type=float, default=10.0, help="frame rate in Hz (default 10)")
+    f.add_argument("--ground", choices=["ransac", "none"], default="ransac",
+                   help="ground points: a RANSAC plane per frame (default), or none")
+    f.add_argument("--ground-threshold", type=float, default=0.3,
+                   help="metres above the ground plane still counted as ground (default 0.3)")
+    f.add_argument("--bin-layout", default=None, metavar="COLUMNS[:DTYPE]", help=BIN_LAYOUT_HELP)
+    f.add_argument("--bin-columns", type=int, default=None, metavar="N",
+                   help="shorthand for a layout of N float32 columns, x, y, z first (--bin-columns 4 = KITTI)")
+    f.add_argument("--no-progress", action="store_true", help="no progress bar")
+    f.add_argument("--debug", action="store_true", help="show tracebacks")
     f.set_defaults(func=_run_folder)
 
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -65,10 +133,15 @@ def _run_av2(args: argparse.Namespace) -> int:
 
 
 def _run_folder(args: argparse.Namespace) -> int:
-    from deltaflow.data.folder import preprocess_folder
+    from deltaflow.data.folder import DEFAULT_BIN_LAYOUT, preprocess_folder
 
+    if args.bin_layout is not None and args.bin_columns is not None:
+        raise ValueError("give --bin-layout or --bin-columns, not both")
+    layout = args.bin_layout if args.bin_layout is not None else args.bin_columns
     out = args.out / f"{args.dir.resolve().name}.h5" if args.out.is_dir() else args.out
     s = preprocess_folder(args.dir, out, args.poses, args.frame_rate, args.ground, args.ground_threshold,
-                          args.bin_columns, progress=not args.no_progress)
-    print(f"frames: {s['frames']}, points: {s['points']:,}, time: {s['seconds']:.1f} s → {s['out']}")
+                          DEFAULT_BIN_LAYOUT if layout is None else layout, progress=not args.no_progress)
+    gaps = f", {s['segments']} segments (split at gaps)" if s["segments"] > 1 else ""
+    nan = f", {s['nan_points_dropped']:,} NaN/Inf points dropped" if s["nan_points_dropped"] else ""
+    print(f"frames: {s['frames']}, points: {s['points']:,}{gaps}{nan}, time: {s['seconds']:.1f} s → {s['out']}")
     return 0

@@ -3,11 +3,13 @@
 A sample for frame position i of a log holds ``num_frames`` frames, oldest → newest, in numeric time
 order: history i−N+2 … i, then i+1 (= P_t); the labels belong to frame i (= P_{t−1}, ``frames[-2]``).
 History before the start of a log is clamped to the first frame (it is repeated), as the reference
-does. Each frame keeps its points in its own ego frame with its own ``world_SE3_ego`` pose (the model
-compensates ego motion in float64); ground masks are included and ground points are NOT removed.
+does; so is history before the start of a segment of a log split by a gap in its sweeps, and no
+sample pairs frames across such a gap. Each frame keeps its points in its own ego frame with its own
+``world_SE3_ego`` pose (the model compensates ego motion in float64); ground masks are included and
+ground points are NOT removed.
 
 ``index``: ``"flow"`` frames with labels, ``"eval"`` eval frames (official masks, else every 5th),
-``"all"`` every frame with a successor (labels None where absent, e.g. the test split).
+``"all"`` every frame with a successor in its segment (labels None where absent, e.g. the test split).
 """
 from __future__ import annotations
 
@@ -43,8 +45,8 @@ class SceneFlowDataset(Dataset):
         self.epoch = 0
         self.frame_index = build_index(paths_or_dir)
         entries = self.frame_index.entries(index)
-        # A sample needs P_t: drop the last frame of each log.
-        self.entries = [(li, fi) for li, fi in entries if fi + 1 < len(self.frame_index.logs[li].timestamps)]
+        # A sample needs P_t in the same segment: drop the last frame of each log and of each segment.
+        self.entries = [(li, fi) for li, fi in entries if self.frame_index.logs[li].has_successor(fi)]
         for lf in self.frame_index.logs:
             if lf.is_reference_layout:
                 log.info("%s: reference-layout file without a frame rate; using %.3f s per frame",
@@ -76,17 +78,17 @@ class SceneFlowDataset(Dataset):
             self._readers[li] = r
         return r
 
-    def frame_positions(self, fi: int) -> list[int]:
-        """Positions of the frames of a sample whose labelled frame is ``fi`` (history clamped at 0)."""
-        history = [max(fi - k, 0) for k in range(self.num_frames - 2, -1, -1)]
-        return history + [fi + 1]
+    def frame_positions(self, fi: int, li: int = 0) -> list[int]:
+        """Positions of the frames of a sample whose labelled frame is ``fi`` in log ``li`` (history
+        clamped at the start of its segment)."""
+        return self.frame_index.logs[li].history_positions(fi, self.num_frames)
 
     def __getitem__(self, item: int) -> SceneFlowSample:
         li, fi = self.entries[item]
         lf = self.frame_index.logs[li]
         r = self._reader(li)
         frames = []
-        for pos in self.frame_positions(fi):
+        for pos in self.frame_positions(fi, li):
             ts = lf.timestamps[pos]
             points = r.read(ts, schema.LIDAR).astype(np.float32, copy=False)
             ground = r.read(ts, schema.GROUND_MASK).astype(bool, copy=False) if r.has(ts, schema.GROUND_MASK) \

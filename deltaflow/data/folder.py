@@ -7,51 +7,140 @@ Folder layout::
       poses.txt | poses.npy              world_SE3_ego per frame (or pass --poses FILE)
 
 * Frame order: numeric order of the file stems when every stem is an integer (the stem is then the
-  group key, e.g. a timestamp), else lexicographic order with keys 0, 1, 2…
-* ``.npy``: (N, ≥3) array, the first 3 columns are x, y, z. ``.bin``: raw float32, ``bin_columns``
-  values per point (4 = KITTI x, y, z, intensity). ``.ply``: ascii or binary, vertex x, y, z.
-  ``.pcd``: ascii or binary (not binary_compressed), fields x, y, z.
+  group key, e.g. a timestamp); else, when every stem is one prefix + a number (``scan_7``,
+  ``scan_10``), the order of those numbers (not the string order) with keys 0, 1, 2…; else
+  lexicographic order with keys 0, 1, 2…. Two files with one number are an error.
+* Timing: with numbered files, the numbers are the frame times. A step over 1.5 × the median step
+  (dropped frames) splits the log into segments: no pair, ego motion or history window crosses it.
+  A step of zero or under half the median is an error (:mod:`deltaflow.data.checks`).
+* ``.npy``: (N, ≥3) array, the first 3 columns are x, y, z, or a structured array with fields x, y, z.
+  ``.bin``: raw little-endian records of one float type, laid out as ``bin_layout`` says
+  (:class:`BinLayout`; default KITTI ``x,y,z,intensity:float32``); the file size must be a whole
+  number of records. ``.ply``: ascii or binary, vertex x, y, z. ``.pcd``: ascii or binary (not
+  binary_compressed), fields x, y, z.
+* Points are checked: rows with NaN/Inf are dropped (no-return points of organised clouds) and counted
+  in the summary, but a frame with more than 90 % of them is an error; coordinates beyond 5 km or all
+  zero are an error. For ``.bin`` files the error says which layout the bytes look like instead, and a
+  file whose size fits the layout but whose records do not (5 float32 columns read as 4 when the point
+  count is a multiple of 4: every column then holds the same mix of values) is refused too. Not
+  recognised: a declared record that is a whole multiple of the file's (4 columns declared as 8).
 * Poses: ``.npy`` of shape (F, 4, 4), (F, 3, 4) or (F, 12); or text, one line per frame in frame
   order with 12 (3×4, KITTI) or 16 (4×4) row-major numbers, optionally preceded by the frame stem
-  (then lines are matched by stem). Lines starting with # are comments. Each must be rigid.
+  (then lines are matched by stem; identical repeated lines are merged, different ones are an error).
+  Lines starting with # are comments. Each must be rigid.
 * Ground: RANSAC plane per frame (:mod:`deltaflow.data.ground_fit`), or none.
+* Errors are :class:`FolderDataError` (a ValueError), one line naming the file and the frame; a
+  failed run leaves no output file (an earlier one at ``out_path`` is removed).
 """
 from __future__ import annotations
 
+import logging
 import re
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from deltaflow.data import schema
+from deltaflow.data.checks import MAX_ABS_COORD_M, SweepTiming, check_coordinates, sweep_timing
 from deltaflow.data.ground_fit import ground_mask_ransac
-from deltaflow.data.h5io import LogWriter
+from deltaflow.data.h5io import LogWriter, segment_starts_attr
 from deltaflow.geometry import check_rigid, relative_pose
 
+logger = logging.getLogger(__name__)
+
 POINT_SUFFIXES = (".npy", ".bin", ".ply", ".pcd")
+MAX_NAN_SHARE = 0.9  # organised clouds have many no-return (NaN) points, but not nearly all of them
 
 
 class FolderDataError(ValueError):
     pass
 
 
+def _one_line(err: Exception) -> str:
+    return " ".join(str(err).split())
+
+
+# --- .bin record layout ---------------------------------------------------------------------------
+_BIN_DTYPES = {"float16": "<f2", "f2": "<f2", "float32": "<f4", "f4": "<f4", "float64": "<f8", "f8": "<f8"}
+
+
+@dataclass(frozen=True)
+class BinLayout:
+    """Columns and float type of the records of a ``.bin`` point file."""
+
+    names: tuple[str, ...]
+    dtype: np.dtype
+
+    @classmethod
+    def parse(cls, text: str) -> "BinLayout":
+        cols, _, kind = str(text).strip().partition(":")
+        names = tuple(c.strip() for c in cols.split(","))
+        where = f"bin layout {text!r}"
+        if kind.strip().lower() not in _BIN_DTYPES and kind:
+            raise ValueError(f"{where}: unknown type {kind!r} (use float32, float64 or float16)")
+        if not all(names) or not {"x", "y", "z"} <= set(names):
+            raise ValueError(f"{where}: name the columns, comma-separated, including x, y and z, optionally "
+                             f"followed by :float32 (default), :float64 or :float16, e.g. x,y,z,intensity:float32")
+        repeated = sorted({n for n in names if n != "_" and names.count(n) > 1})
+        if repeated:
+            raise ValueError(f"{where}: column(s) {', '.join(repeated)} named twice")
+        return cls(names, np.dtype(_BIN_DTYPES[kind.strip().lower() or "float32"]))
+
+    @classmethod
+    def coerce(cls, value: "BinLayout | str | int") -> "BinLayout":
+        """A layout, its text, or a column count (x, y, z + unused float32 columns, the old ``bin_columns``)."""
+        if isinstance(value, BinLayout):
+            return value
+        if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+            if value < 3:
+                raise ValueError(f"a .bin record needs at least 3 columns (x, y, z), got {value}")
+            return cls(("x", "y", "z", *["_"] * (int(value) - 3)), np.dtype("<f4"))
+        return cls.parse(value)
+
+    @property
+    def record_bytes(self) -> int:
+        return len(self.names) * self.dtype.itemsize
+
+    @property
+    def xyz_columns(self) -> list[int]:
+        return [self.names.index(c) for c in "xyz"]
+
+    @property
+    def type_name(self) -> str:
+        return f"float{8 * self.dtype.itemsize}"
+
+    def __str__(self) -> str:
+        return f"{','.join(self.names)}:{self.type_name}"
+
+    def describe(self) -> str:
+        return f"{len(self.names)} × {self.type_name}"
+
+    def describe_guess(self) -> str:
+        return f"{self.type_name} × {len(self.names)} ({self.record_bytes} bytes per point)"
+
+
+DEFAULT_BIN_LAYOUT = BinLayout.parse("x,y,z,intensity:float32")
+
+
 # --- point files --------------------------------------------------------------------------------
-def read_points(path: str | Path, bin_columns: int = 4) -> np.ndarray:
+def read_points(path: str | Path, bin_layout: BinLayout | str | int = DEFAULT_BIN_LAYOUT) -> np.ndarray:
+    """(N, 3) float32 x, y, z of one point file, rows with NaN/Inf dropped (see :func:`load_points`)."""
+    return load_points(path, bin_layout)[0]
+
+
+def load_points(path: str | Path, bin_layout: BinLayout | str | int = DEFAULT_BIN_LAYOUT) -> tuple[np.ndarray, int]:
+    """(finite x, y, z as float32, number of rows dropped for NaN/Inf), after the checks of the module doc."""
     path = Path(path)
+    layout = BinLayout.coerce(bin_layout)
     suffix = path.suffix.lower()
     try:
         if suffix == ".npy":
-            arr = np.load(path, allow_pickle=False)
-            if arr.ndim != 2 or arr.shape[1] < 3:
-                raise FolderDataError(f"{path}: expected an (N, >=3) array, got shape {arr.shape}")
-            xyz = arr[:, :3]
+            xyz = _read_npy(path)
         elif suffix == ".bin":
-            raw = np.fromfile(path, dtype=np.float32)
-            if raw.size % bin_columns:
-                raise FolderDataError(f"{path}: {raw.size} float32 values are not a multiple of {bin_columns} columns")
-            xyz = raw.reshape(-1, bin_columns)[:, :3]
+            xyz = _read_bin(path, layout)
         elif suffix == ".ply":
             xyz = _read_ply(path)
         elif suffix == ".pcd":
@@ -61,15 +150,158 @@ def read_points(path: str | Path, bin_columns: int = 4) -> np.ndarray:
     except FolderDataError:
         raise
     except Exception as err:
-        raise FolderDataError(f"{path}: cannot read points: {err}") from None
-    xyz = np.ascontiguousarray(xyz, dtype=np.float32)
+        raise FolderDataError(f"{path}: cannot read points: {type(err).__name__}: {_one_line(err)}") from None
+    with np.errstate(over="ignore", invalid="ignore"):  # values beyond float32 become Inf: counted below
+        xyz = np.ascontiguousarray(xyz, dtype=np.float32)
     if len(xyz) == 0:
         raise FolderDataError(f"{path}: no points")
-    if not np.isfinite(xyz).all():
-        xyz = xyz[np.isfinite(xyz).all(axis=1)]  # NaN returns (no echo) are common in .pcd/.ply
-        if len(xyz) == 0:
-            raise FolderDataError(f"{path}: no finite points")
-    return xyz
+    # For a .bin file, an error also says which layout its bytes look like (worked out only then).
+    hint = (lambda: _bin_hint(path, layout)) if suffix == ".bin" else ""
+    finite = np.isfinite(xyz).all(axis=1)
+    dropped = int(len(xyz) - finite.sum())
+    if dropped > MAX_NAN_SHARE * len(xyz):
+        raise FolderDataError(f"{path}: {dropped:,} of {len(xyz):,} points ({dropped / len(xyz):.0%}) have NaN/Inf "
+                              f"in x, y or z{hint() if callable(hint) else ': a broken file?'}")
+    if dropped:
+        xyz = xyz[finite]  # NaN returns (no echo) are common in organised .pcd/.ply clouds
+    check_coordinates(xyz, str(path), hint, FolderDataError)
+    if suffix == ".bin":
+        _check_bin_records(path, layout)
+    return xyz, dropped
+
+
+def _read_npy(path: Path) -> np.ndarray:
+    arr = np.load(path, allow_pickle=False)
+    if arr.dtype.names is not None:
+        if not {"x", "y", "z"} <= set(arr.dtype.names):
+            raise FolderDataError(f"{path}: structured array lacks field x, y or z (has {', '.join(arr.dtype.names)})")
+        return np.stack([arr[c].ravel() for c in "xyz"], axis=1)
+    if arr.ndim != 2 or arr.shape[1] < 3:
+        raise FolderDataError(f"{path}: expected an (N, >=3) array, got shape {arr.shape}")
+    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+        raise FolderDataError(f"{path}: expected numbers, got dtype {arr.dtype}")
+    return arr[:, :3]
+
+
+def _read_bin(path: Path, layout: BinLayout) -> np.ndarray:
+    size = path.stat().st_size
+    if size % layout.record_bytes:
+        raise FolderDataError(f"{path}: size {size:,} bytes is not a multiple of {layout.record_bytes} "
+                              f"({layout.describe()}, layout {layout}){_bin_hint(path, layout)}")
+    raw = np.fromfile(path, dtype=layout.dtype)
+    return raw.reshape(-1, len(layout.names))[:, layout.xyz_columns]
+
+
+# Under a wrong record length every column holds the same mix of values (no contrast between columns),
+# and consecutive records of scan-ordered points stop being alike (high incoherence). Another layout is
+# taken for the file's own only on strong evidence of either.
+_CONTRAST_EVIDENCE = 4.0      # another layout's columns differ 4× more…
+_MIN_CONTRAST = 0.2           # … and clearly (a fifth of the value range)
+_COHERENCE_EVIDENCE = 8.0     # or its consecutive records are 8× more alike
+_SAMPLE_BYTES = 1 << 17
+_MIN_RECORDS_TO_COMPARE = 1024
+
+
+@dataclass(frozen=True)
+class _LayoutFit:
+    dtype: np.dtype
+    cols: int
+    contrast: float     # spread of the columns' 10/50/90 % quantiles, in units of the 5–95 % value range
+    incoherence: float  # median |v[i + cols] − v[i]| / median |v|
+
+
+def _layout_fit(data: bytes, dtype: np.dtype, cols: int, xyz=(0, 1, 2)) -> _LayoutFit | None:
+    """How well ``cols`` columns of ``dtype`` fit the bytes ``data``; None when its points are implausible."""
+    n = (len(data) // (cols * dtype.itemsize)) * cols
+    with np.errstate(invalid="ignore", over="ignore"):  # garbage bytes hold signalling NaNs and huge values
+        v = np.frombuffer(data, dtype=dtype, count=n).astype(np.float64)
+        v[~np.isfinite(v)] = np.nan
+        table = v.reshape(-1, cols)
+        pts = table[:, list(xyz)]
+        ok = ~np.isnan(pts).any(axis=1)
+        if len(pts) < 2 or ok.mean() < 1 - MAX_NAN_SHARE:
+            return None
+        absval = np.abs(pts[ok])
+        if absval.max() > MAX_ABS_COORD_M or not absval.any():
+            return None
+        q = np.nanquantile(table, [0.1, 0.5, 0.9], axis=0)
+        lo, hi = np.nanquantile(table, [0.05, 0.95])
+        diff = np.abs(v[cols:] - v[:-cols])
+        scale = np.nanmedian(np.abs(v))
+    contrast = float(np.nanmax(np.abs(q - q.mean(axis=1, keepdims=True))) / (hi - lo)) if hi > lo else 0.0
+    incoherence = float(np.nanmedian(diff) / scale) if scale > 0 else 0.0
+    return _LayoutFit(dtype, cols, contrast, incoherence)
+
+
+def _layout_candidates(size: int, declared: BinLayout):
+    """Layouts of 3 to 8 float32 or float64 columns (other than ``declared``) that fit ``size`` bytes."""
+    for type_name in ("float32", "float64"):
+        dtype = np.dtype(_BIN_DTYPES[type_name])
+        for cols in range(3, 9):
+            fits = size > 0 and size % (cols * dtype.itemsize) == 0
+            if fits and (dtype, cols) != (declared.dtype, len(declared.names)):
+                yield dtype, cols
+
+
+def _other_fits(data: bytes, size: int, declared: BinLayout) -> list[_LayoutFit]:
+    return [fit for dtype, cols in _layout_candidates(size, declared)
+            if (fit := _layout_fit(data, dtype, cols)) is not None]
+
+
+def _likeliest(fits: list[_LayoutFit], declared: BinLayout) -> _LayoutFit:
+    """Among the layouts whose columns differ about as much as the best one's (a multiple of the true
+    record length does too), the likeliest slip: the declared columns in another type, then one
+    column more or fewer (more first), and so on."""
+    top = max(f.contrast for f in fits)
+    n = len(declared.names)
+    close = [f for f in fits if f.contrast >= 0.5 * top]
+    return min(close, key=lambda f: (f.cols != n, abs(f.cols - n), -f.cols, f.dtype != declared.dtype))
+
+
+def _suggest(declared: BinLayout, fit: _LayoutFit) -> BinLayout:
+    extra = [n for n in declared.names if n not in ("x", "y", "z")]
+    return BinLayout(("x", "y", "z", *(extra + ["_"] * fit.cols)[: fit.cols - 3]), fit.dtype)
+
+
+def _read_sample(path: Path) -> bytes:
+    with open(path, "rb") as fh:
+        return fh.read(_SAMPLE_BYTES)
+
+
+def _bin_hint(path: Path, layout: BinLayout) -> str:
+    """'; looks like float64 × 4 (32 bytes per point): pass --bin-layout …' for an error message."""
+    fits = _other_fits(_read_sample(path), path.stat().st_size, layout)
+    if not fits:
+        return ("; no float32 or float64 layout of 3 to 8 columns gives plausible points either "
+                "(not a raw point file, or x, y, z not the first columns?)")
+    suggestion = _suggest(layout, _likeliest(fits, layout))
+    return f"; looks like {suggestion.describe_guess()}: pass --bin-layout {suggestion}"
+
+
+def _check_bin_records(path: Path, layout: BinLayout) -> None:
+    """A file whose size fits the layout can still hold another one (5 float32 columns read as 4, when
+    the point count is a multiple of 4)."""
+    size = path.stat().st_size
+    if layout.dtype.itemsize < 4 or size < _MIN_RECORDS_TO_COMPARE * layout.record_bytes:
+        return
+    data = _read_sample(path)
+    own = _layout_fit(data, layout.dtype, len(layout.names), layout.xyz_columns)
+    fits = _other_fits(data, size, layout)
+    if own is None or not fits:
+        return
+    contrast = max(f.contrast for f in fits)
+    coherent = min(fits, key=lambda f: f.incoherence)
+    if contrast >= max(_MIN_CONTRAST, _CONTRAST_EVIDENCE * own.contrast):
+        why = f"its columns hold the same mix of values, unlike those of {_likeliest(fits, layout).cols} columns"
+        suggestion = _suggest(layout, _likeliest(fits, layout))
+    elif coherent.incoherence * _COHERENCE_EVIDENCE < own.incoherence:
+        ratio = own.incoherence / max(coherent.incoherence, 1e-12)
+        why = f"consecutive points differ {ratio:.0f}× more than with {coherent.cols} columns"
+        suggestion = _suggest(layout, coherent)
+    else:
+        return
+    raise FolderDataError(f"{path}: its records do not look like {layout.describe()} (layout {layout}): {why}; "
+                          f"looks like {suggestion.describe_guess()}: pass --bin-layout {suggestion}")
 
 
 _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
@@ -121,7 +353,9 @@ def _read_pcd(path: Path) -> np.ndarray:
     data = path.read_bytes()
     header, pos = {}, 0
     while True:
-        nl = data.index(b"\n", pos)
+        nl = data.find(b"\n", pos)
+        if nl < 0:
+            raise FolderDataError(f"{path}: not a PCD file (no DATA line ends its header)")
         line = data[pos:nl].decode("ascii", "replace").strip()
         pos = nl + 1
         if not line or line.startswith("#"):
@@ -130,6 +364,9 @@ def _read_pcd(path: Path) -> np.ndarray:
         header[key.upper()] = vals
         if key.upper() == "DATA":
             break
+    missing = [k for k in ("FIELDS", "SIZE", "TYPE") if k not in header]
+    if missing:
+        raise FolderDataError(f"{path}: PCD header lacks {', '.join(missing)}")
     fields = header["FIELDS"]
     sizes = [int(s) for s in header["SIZE"]]
     types = header["TYPE"]
@@ -157,39 +394,97 @@ def _read_pcd(path: Path) -> np.ndarray:
 
 
 # --- frames and poses ---------------------------------------------------------------------------
-def list_frames(folder: Path) -> tuple[list[Path], list[int]]:
+_NUMBERED = re.compile(r"^(.*?)(\d+)$")
+
+
+@dataclass
+class FrameFiles:
+    """The point files of a folder in frame order; ``numbers`` are their times (None: not numbered)."""
+
+    files: list[Path]
+    keys: list[int]
+    numbers: list[int] | None
+
+
+def list_frames(folder: Path) -> FrameFiles:
     files = [p for p in folder.iterdir() if p.suffix.lower() in POINT_SUFFIXES and p.is_file()
              and not p.name.startswith("poses")]
     if not files:
         raise FolderDataError(f"{folder}: no point files ({', '.join(POINT_SUFFIXES)})")
     if all(p.stem.isdigit() for p in files):
-        files.sort(key=lambda p: int(p.stem))
+        files = _sort_by_number(folder, files, {p: int(p.stem) for p in files})
         keys = [int(p.stem) for p in files]
-        if len(set(keys)) != len(keys):
-            raise FolderDataError(f"{folder}: two point files share a frame number")
-        return files, keys
+        return FrameFiles(files, keys, keys)
+    match = {p: _NUMBERED.match(p.stem) for p in files}
+    if all(match.values()) and len({m.group(1) for m in match.values()}) == 1:
+        # scan_7 before scan_10: the string order would put them the other way round.
+        files = _sort_by_number(folder, files, {p: int(m.group(2)) for p, m in match.items()})
+        return FrameFiles(files, list(range(len(files))), [int(match[p].group(2)) for p in files])
     files.sort(key=lambda p: p.name)
-    return files, list(range(len(files)))
+    return FrameFiles(files, list(range(len(files))), None)
+
+
+def _sort_by_number(folder: Path, files: list[Path], number: dict[Path, int]) -> list[Path]:
+    files = sorted(files, key=lambda p: (number[p], p.name))
+    for a, b in zip(files, files[1:]):
+        if number[a] == number[b]:
+            raise FolderDataError(f"{folder}: point files {a.name} and {b.name} have the same frame number {number[a]}")
+    return files
+
+
+def _pose_lines(path: Path) -> list[tuple[int, list[str]]]:
+    """(line number, tokens) of the non-comment lines of a text poses file, all of one length."""
+    out = []
+    for no, line in enumerate(path.read_text().splitlines(), start=1):
+        if line.strip() and not line.lstrip().startswith("#"):
+            out.append((no, re.split(r"[,\s]+", line.strip())))
+    for no, tok in out:
+        if len(tok) != len(out[0][1]):
+            raise FolderDataError(f"{path}: line {no} has {len(tok)} fields, line {out[0][0]} has {len(out[0][1])}")
+    return out
+
+
+def _numbers(path: Path, no: int, tokens: list[str]) -> list[float]:
+    try:
+        return [float(v) for v in tokens]
+    except ValueError:
+        raise FolderDataError(f"{path}: line {no}: pose lines hold 12 or 16 numbers, optionally after the frame "
+                              f"stem; got {' '.join(tokens)[:80]!r}") from None
+
+
+def _rows_by_stem(path: Path, lines: list[tuple[int, list[str]]], files: list[Path]) -> list[list[float]]:
+    """Lines "<stem> <12 or 16 numbers>" matched to the files; a stem given twice must repeat its pose."""
+    by_stem: dict[str, tuple[int, list[float]]] = {}
+    for no, tok in lines:
+        first = by_stem.setdefault(tok[0], (no, _numbers(path, no, tok[1:])))
+        if first[0] != no and first[1] != _numbers(path, no, tok[1:]):
+            raise FolderDataError(f"{path}: frame {tok[0]} has two different poses (lines {first[0]} and {no})")
+    missing = [p.stem for p in files if p.stem not in by_stem]
+    if missing:
+        raise FolderDataError(f"{path}: no pose for {len(missing)} frame(s): {', '.join(missing[:5])}"
+                              + (" …" if len(missing) > 5 else ""))
+    return [by_stem[p.stem][1] for p in files]
 
 
 def read_poses(path: Path, files: list[Path]) -> np.ndarray:
     n = len(files)
-    if path.suffix == ".npy":
-        arr = np.load(path, allow_pickle=False).astype(np.float64)
-        rows = arr.reshape(len(arr), -1) if arr.ndim >= 2 else arr
-    else:
-        lines = [ln.split() for ln in path.read_text().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-        lines = [re.split(r"[,\s]+", " ".join(t).strip()) for t in lines]
-        if lines and len(lines[0]) in (13, 17):
-            by_stem = {t[0]: t[1:] for t in lines}
-            missing = [p.stem for p in files if p.stem not in by_stem]
-            if missing:
-                raise FolderDataError(f"{path}: no pose for frame(s) {', '.join(missing[:5])}")
-            lines = [by_stem[p.stem] for p in files]
-        try:
-            rows = np.array([[float(v) for v in t] for t in lines], dtype=np.float64)
-        except ValueError as err:
-            raise FolderDataError(f"{path}: pose lines must hold 12 or 16 numbers: {err}") from None
+    try:
+        if path.suffix == ".npy":
+            arr = np.load(path, allow_pickle=False).astype(np.float64)
+            rows = arr.reshape(len(arr), -1) if arr.ndim >= 2 else arr
+        else:
+            lines = _pose_lines(path)
+            if not lines:
+                raise FolderDataError(f"{path}: no pose lines (only blank lines or # comments)")
+            if len(lines[0][1]) in (13, 17):
+                values = _rows_by_stem(path, lines, files)
+            else:
+                values = [_numbers(path, no, tok) for no, tok in lines]
+            rows = np.array(values, dtype=np.float64).reshape(len(values), -1)
+    except FolderDataError:
+        raise
+    except Exception as err:
+        raise FolderDataError(f"{path}: cannot read poses: {type(err).__name__}: {_one_line(err)}") from None
     if rows.ndim != 2 or rows.shape[1] not in (12, 16):
         raise FolderDataError(f"{path}: poses must be (F, 12), (F, 3, 4) or (F, 4, 4), got {rows.shape}")
     if len(rows) != n:
@@ -201,38 +496,82 @@ def read_poses(path: Path, files: list[Path]) -> np.ndarray:
     return poses
 
 
+def frame_timing(folder: Path, frames: FrameFiles) -> SweepTiming:
+    """Segments of numbered frames (gaps in the numbers split the log); unnumbered frames are one."""
+    if frames.numbers is None:
+        return SweepTiming(len(frames.files), 1.0, (0,))
+    names = [p.name for p in frames.files]
+    return sweep_timing(frames.numbers, lambda i: names[i], lambda dt: f"{dt:g}", str(folder), FolderDataError)
+
+
+def find_poses(folder: Path, poses_path: str | Path | None) -> Path:
+    if poses_path is not None:
+        if not Path(poses_path).is_file():
+            raise FileNotFoundError(f"{poses_path}: poses file not found")
+        return Path(poses_path)
+    found = [c for c in (folder / "poses.txt", folder / "poses.npy") if c.is_file()]
+    if not found:
+        raise FolderDataError(f"{folder}: no poses.txt or poses.npy (pass --poses FILE)")
+    return found[0]
+
+
 def preprocess_folder(folder: str | Path, out_path: str | Path, poses_path: str | Path | None = None,
                       frame_rate_hz: float = 10.0, ground: str = "ransac", ground_threshold_m: float = 0.3,
-                      bin_columns: int = 4, progress: bool = True, seed: int = 0) -> dict:
-    """Write ``out_path`` (one HDF5 log, deltaflow layout without flow labels); returns a summary dict."""
-    t0 = time.perf_counter()
-    folder = Path(folder)
+                      bin_layout: BinLayout | str | int = DEFAULT_BIN_LAYOUT, progress: bool = True,
+                      seed: int = 0) -> dict:
+    """Write ``out_path`` (one HDF5 log, deltaflow layout without flow labels); returns a summary dict
+    (frames, points, segments, NaN/Inf points dropped, seconds, out). Bad input raises FolderDataError
+    and leaves no file at ``out_path`` (see the module doc)."""
+    folder, out_path = Path(folder), Path(out_path)
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: not a folder")
     if ground not in ("ransac", "none"):
         raise ValueError(f"ground must be 'ransac' or 'none', got {ground!r}")
-    files, keys = list_frames(folder)
-    if poses_path is None:
-        cands = [folder / "poses.txt", folder / "poses.npy"]
-        found = [c for c in cands if c.is_file()]
-        if not found:
-            raise FolderDataError(f"{folder}: no poses.txt or poses.npy (pass --poses FILE)")
-        poses_path = found[0]
-    poses = read_poses(Path(poses_path), files)
+    if not frame_rate_hz > 0:
+        raise ValueError(f"frame rate must be > 0 Hz, got {frame_rate_hz}")
+    if not ground_threshold_m > 0:
+        raise ValueError(f"ground threshold must be > 0 m, got {ground_threshold_m}")
+    layout = BinLayout.coerce(bin_layout)
+    try:
+        return _write_folder_log(folder, out_path, poses_path, frame_rate_hz, ground, ground_threshold_m, layout,
+                                 progress, seed)
+    except Exception:
+        if out_path.is_file():  # an earlier result: no longer what this folder gives
+            out_path.unlink()
+        raise
+
+
+def _write_folder_log(folder: Path, out_path: Path, poses_path, frame_rate_hz: float, ground: str,
+                      ground_threshold_m: float, layout: BinLayout, progress: bool, seed: int) -> dict:
+    t0 = time.perf_counter()
+    frames = list_frames(folder)
+    files, keys = frames.files, frames.keys
+    if len(files) < 2:
+        raise FolderDataError(f"{folder}: a single frame ({files[0].name}) gives no flow pair; a log needs at "
+                              f"least two frames")
+    timing = frame_timing(folder, frames)
+    poses = read_poses(find_poses(folder, poses_path), files)
     attrs = {
         schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION, schema.ATTR_FRAME: "ego", schema.ATTR_UNITS: "m",
         schema.ATTR_FRAME_RATE: float(frame_rate_hz), schema.ATTR_SOURCE: f"folder:{folder.name}",
         schema.ATTR_GT_OPTIONS: f'{{"ground": "{ground}", "ground_threshold_m": {ground_threshold_m}}}',
         schema.ATTR_SOURCE_NUM_SWEEPS: len(files),
+        schema.ATTR_SEGMENT_STARTS: segment_starts_attr([keys[i] for i in timing.starts]),
     }
-    points_total = 0
+    points_total = dropped_total = frames_with_nan = 0
     with LogWriter(out_path, attrs) as w:
         for i, (path, key) in enumerate(tqdm(list(zip(files, keys)), desc="frames", disable=not progress)):
-            pts = read_points(path, bin_columns)
+            pts, dropped = load_points(path, layout)
             gm = ground_mask_ransac(pts, ground_threshold_m, seed=seed + i) if ground == "ransac" else np.zeros(len(pts), bool)
             arrays = {schema.LIDAR: pts, schema.GROUND_MASK: gm, schema.POSE: poses[i]}
-            if i + 1 < len(files):
+            if timing.has_successor(i):  # no ego motion across a gap
                 arrays[schema.EGO_MOTION] = relative_pose(poses[i + 1], poses[i])
             w.add_frame(key, arrays)
             points_total += len(pts)
-    return {"frames": len(files), "points": points_total, "seconds": time.perf_counter() - t0, "out": str(out_path)}
+            dropped_total += dropped
+            frames_with_nan += dropped > 0
+    if dropped_total:
+        logger.warning("%s: dropped %d points with NaN/Inf coordinates in %d of %d frames", folder, dropped_total,
+                       frames_with_nan, len(files))
+    return {"frames": len(files), "points": points_total, "segments": timing.num_segments,
+            "nan_points_dropped": dropped_total, "seconds": time.perf_counter() - t0, "out": str(out_path)}

@@ -2,7 +2,8 @@
 
 Layout (SPEC §5, names in :mod:`deltaflow.data.schema`): one file per log, one group per timestamp
 (decimal string), datasets per frame. Our files carry attributes (schema version, coordinate frame,
-units, frame rate, source, GT options, ``complete``). Files written by the reference have none; the
+units, frame rate, source, GT options, ``complete``; from schema 2 ``segment_starts``, the frames where
+a log split by gaps in its sweeps starts a new segment). Files written by the reference have none; the
 reader opens them too (``is_reference_layout``) and, since their AV2 points are in the up-LiDAR frame
 while poses are ego poses, it warns unless the caller passes ``ego_SE3_lidar`` to convert them.
 
@@ -33,6 +34,11 @@ DEFAULT_FRAME_INTERVAL_S = 0.1  # reference files carry no frame rate; AV2/Waymo
 
 class H5FormatError(ValueError):
     """A file that is not a readable, complete deltaflow/reference log file."""
+
+
+def segment_starts_attr(keys: Iterable[int | str]) -> np.ndarray:
+    """The value of ``schema.ATTR_SEGMENT_STARTS`` for segments whose first frames have these keys."""
+    return np.array([str(k) for k in keys], dtype=h5py.string_dtype())
 
 
 class LogWriter:
@@ -174,6 +180,23 @@ class LogReader:
         if schema.ATTR_FRAME_RATE in self.attrs:
             return 1.0 / float(self.attrs[schema.ATTR_FRAME_RATE])
         return DEFAULT_FRAME_INTERVAL_S
+
+    @property
+    def segment_starts(self) -> list[int]:
+        """Positions (in ``timestamps`` order) of each segment's first frame: a gap in the sweeps
+        starts a new segment. Files without the attribute (schema 1, reference files) are one segment."""
+        if not self.group_keys:
+            return [0]
+        raw = self.attrs.get(schema.ATTR_SEGMENT_STARTS)
+        if raw is None:
+            return [0]
+        position = {k: i for i, k in enumerate(self.group_keys)}
+        keys = [k.decode() if isinstance(k, bytes) else str(k) for k in np.atleast_1d(raw)]
+        starts = [position.get(k) for k in keys]
+        if None in starts or not starts or starts[0] != 0 or starts != sorted(set(starts)):
+            raise H5FormatError(f"{self.path}: attribute {schema.ATTR_SEGMENT_STARTS!r} = {keys} does not list "
+                                f"increasing frames of this file starting with its first frame {self.group_keys[0]}")
+        return starts
 
     @property
     def gt_options(self) -> dict[str, Any] | None:

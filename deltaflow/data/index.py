@@ -4,9 +4,15 @@ Eval frames are those with an official ``eval_mask`` when the log has any, else 
 flow (positions 0, 5, 10… of the log, the AV2 submission convention). Indices are rebuilt from the
 files themselves (cheap: group and dataset names only), so shards writing into one folder never
 fight over an index; :func:`write_index_files` also writes the reference's pickles.
+
+A log split by gaps in its sweeps (``segment_starts``) never pairs a frame with the first frame of
+the next segment: the ``flow`` and ``eval`` entries are frames whose successor is in their segment
+(:meth:`LogFrames.has_successor`), and history stops at the segment's first frame
+(:meth:`LogFrames.history_positions`). ``all`` lists every frame, as the reference's index does.
 """
 from __future__ import annotations
 
+import bisect
 import os
 import pickle
 from dataclasses import dataclass, field
@@ -30,6 +36,20 @@ class LogFrames:
     has_eval_mask: list[bool]
     frame_interval_s: float
     is_reference_layout: bool
+    segment_starts: list[int] = field(default_factory=lambda: [0])  # first position of each segment
+
+    def segment_start(self, pos: int) -> int:
+        return self.segment_starts[bisect.bisect_right(self.segment_starts, pos) - 1]
+
+    def has_successor(self, pos: int) -> bool:
+        """True when frame ``pos + 1`` exists in the same segment (a pair may be formed)."""
+        return pos + 1 < len(self.timestamps) and self.segment_start(pos + 1) == self.segment_start(pos)
+
+    def history_positions(self, pos: int, num_frames: int) -> list[int]:
+        """Positions of a sample whose labelled frame is ``pos``: history ``pos − num_frames + 2 … pos``
+        repeating the segment's first frame where it would reach before it, then ``pos + 1``."""
+        first = self.segment_start(pos)
+        return [max(pos - k, first) for k in range(num_frames - 2, -1, -1)] + [pos + 1]
 
     @property
     def eval_positions(self) -> list[int]:
@@ -51,9 +71,9 @@ class FrameIndex:
             if kind == "all":
                 pos = range(n)
             elif kind == "flow":
-                pos = [i for i in range(n - 1) if lf.has_flow[i]]
+                pos = [i for i in range(n) if lf.has_flow[i] and lf.has_successor(i)]
             elif kind == "eval":
-                pos = [i for i in lf.eval_positions if i < n - 1]
+                pos = [i for i in lf.eval_positions if lf.has_successor(i)]
             else:
                 raise ValueError(f"unknown index {kind!r}: use 'all', 'flow' or 'eval'")
             out.extend((li, i) for i in pos)
@@ -82,6 +102,7 @@ def scan_log(path: Path) -> LogFrames:
             has_flow=[schema.FLOW in n for n in names],
             has_eval_mask=[schema.EVAL_MASK in n for n in names],
             frame_interval_s=r.frame_interval_s, is_reference_layout=r.is_reference_layout,
+            segment_starts=r.segment_starts,
         )
 
 

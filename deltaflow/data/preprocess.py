@@ -5,8 +5,12 @@
   eval-mask setting and sweep count); anything else is rewritten.
 * Each log is written to a hidden temp file and renamed when complete; a killed run leaves no file
   that looks complete, and its stale temp files are removed by the next run of that log.
-* A bad log (missing file or column, empty sweep, unreadable map, single sweep…) is reported with
-  its error and the other logs are still processed.
+* A bad log (missing file or column, empty sweep, unreadable map, single sweep, conflicting pose
+  rows, a sweep without a pose, duplicated or too-close sweeps, implausible points…) is reported with
+  its one-line error and the other logs are still processed; an earlier output file of a log that
+  fails now is removed, so the folder (and its index) never holds a result the raw log no longer gives.
+* A log with gaps in its sweeps (dropped sweeps) is split into segments (see
+  :mod:`deltaflow.data.checks`); the summary counts the logs split and their segments.
 """
 from __future__ import annotations
 
@@ -37,6 +41,7 @@ class PreprocessSummary:
     points: int = 0
     seconds: float = 0.0
     index_counts: dict[str, int] = field(default_factory=dict)
+    segments: dict[str, int] = field(default_factory=dict)  # log id → segments, logs split at gaps only
 
     @property
     def ok(self) -> bool:
@@ -49,6 +54,13 @@ class PreprocessSummary:
             f"{len(self.logs_skipped)} already complete, {len(self.logs_failed)} failed",
             f"frames: {self.frames}, points: {self.points:,}, time: {self.seconds:.1f} s ({fps:.2f} frames/s)",
         ]
+        if self.segments:
+            total = sum(self.segments.values())
+            detail = ", ".join(f"{k} {v}" for k, v in sorted(self.segments.items()))
+            lines.append(f"gaps: {len(self.segments)} log(s) split at gaps in their sweeps, into {total} segments "
+                         f"({detail})")
+        else:
+            lines.append("gaps: none (no log split)")
         if self.index_counts:
             lines.append("index: " + ", ".join(f"{k} {v}" for k, v in self.index_counts.items()))
         for log_id, err in self.logs_failed.items():
@@ -92,10 +104,16 @@ def is_complete(out_path: Path, raw_log: Path, options: GTOptions, with_eval_mas
                 return False
             if bool(a.get(schema.ATTR_HAS_EVAL_MASK, False)) != with_eval_mask:
                 return False
+            r.segment_starts  # a file whose segments do not fit it is redone
             num_sweeps = len(list((raw_log / "sensors" / "lidar").glob("*.feather")))
             return int(a[schema.ATTR_SOURCE_NUM_SWEEPS]) == num_sweeps == len(r.timestamps)
     except (H5FormatError, KeyError, ValueError, OSError):
         return False
+
+
+def _num_segments(out_path: Path) -> int:
+    with open_log(out_path, warn_reference_frame=False) as r:
+        return len(r.segment_starts)
 
 
 # --- worker side -------------------------------------------------------------------------------
@@ -124,21 +142,24 @@ def _remove_stale_temps(out_path: Path) -> None:
 
 def _run_log(log_dir: str, out_path: str, options_json: str, eval_masks_dir: str | None, frame_rate_hz: float,
              compression: str | None):
-    """(log_id, frames, points, error or None); never raises for a bad log."""
+    """(log_id, frames, points, segments, error or None); never raises for a bad log."""
     q = _progress_queue
     log_id = Path(log_dir).name
     _remove_stale_temps(Path(out_path))
     try:
-        frames, points = convert_log(
+        result = convert_log(
             log_dir, out_path, GTOptions.model_validate_json(options_json), eval_masks_dir, frame_rate_hz,
             on_frame=(lambda: q.put(1)) if q is not None else None, compression=compression,
         )
-        return log_id, frames, points, None
+        return log_id, result.frames, result.points, result.segments, None
     except Exception as err:  # reported per log; the run goes on
-        msg = str(err)
+        msg = " ".join(str(err).split())  # one line, whatever raised
         if log_id not in msg:
             msg = f"log {log_id} ({log_dir}): {type(err).__name__}: {msg}"
-        return log_id, 0, 0, msg
+        if Path(out_path).is_file():  # an earlier result of this log: no longer what the raw log gives
+            Path(out_path).unlink()
+            msg += f" (removed its earlier output {out_path})"
+        return log_id, 0, 0, 0, msg
 
 
 def preprocess_av2(
@@ -166,6 +187,8 @@ def preprocess_av2(
         raise ValueError(f"shard {i}/{n}: need 0 <= i < n")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if not frame_rate_hz > 0:
+        raise ValueError(f"frame rate must be > 0 Hz, got {frame_rate_hz}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = list_raw_logs(raw_dir)[i::n]
@@ -175,6 +198,8 @@ def preprocess_av2(
         out_path = out_dir / f"{log_dir.name}.h5"
         if not overwrite and is_complete(out_path, log_dir, options, eval_masks_dir is not None):
             summary.logs_skipped.append(log_dir.name)
+            if (segments := _num_segments(out_path)) > 1:
+                summary.segments[log_dir.name] = segments
         else:
             todo.append((str(log_dir), str(out_path)))
     total_frames = sum(len(list((Path(d) / "sensors" / "lidar").glob("*.feather"))) for d, _ in todo)
@@ -184,11 +209,13 @@ def preprocess_av2(
     frame_bar = tqdm(total=total_frames, desc="frames", unit="frame", disable=not progress, position=1)
 
     def record(result) -> None:
-        log_id, frames, points, err = result
+        log_id, frames, points, segments, err = result
         if err is None:
             summary.logs_written.append(log_id)
             summary.frames += frames
             summary.points += points
+            if segments > 1:
+                summary.segments[log_id] = segments
         else:
             summary.logs_failed[log_id] = err
             tqdm.write(f"error: {err}")

@@ -4,7 +4,8 @@ The dataset names are the reference's, so files it wrote stay readable; our file
 """
 from __future__ import annotations
 
-SCHEMA_VERSION = 1
+# 1: first release. 2: adds ATTR_SEGMENT_STARTS (a file without it, e.g. of version 1, is one segment).
+SCHEMA_VERSION = 2
 
 LIDAR = "lidar"                          # (N, 3) float32, ego frame (reference AV2 files: up-LiDAR frame)
 GROUND_MASK = "ground_mask"              # (N,) bool
@@ -29,6 +30,9 @@ ATTR_COMPLETE = "complete"               # True only once every group is written
 ATTR_SOURCE_NUM_SWEEPS = "source_num_sweeps"          # sweeps in the raw log (resume check)
 ATTR_MEASURED_INTERVAL_S = "measured_frame_interval_s"  # median sweep spacing of the raw log
 ATTR_HAS_EVAL_MASK = "has_eval_mask"                  # official eval masks were given to preprocessing
+# Group names (str array) of the first frame of each segment, oldest first; a gap in the sweeps starts
+# a new segment, and no pair, flow label or history window crosses from one segment into the next.
+ATTR_SEGMENT_STARTS = "segment_starts"
 
 # Index files written beside the logs (the reference's names): lists of [log_id, timestamp str].
 INDEX_ALL = "index_total.pkl"

@@ -37,7 +37,7 @@ def test_point_readers(tmp_path):
         assert got.dtype == np.float32
         np.testing.assert_array_equal(got, PTS, err_msg=name)
     (tmp_path / "g.bin").write_bytes(b"\x00" * 10)
-    with pytest.raises(FolderDataError, match="g.bin.*multiple of 4"):
+    with pytest.raises(FolderDataError, match=r"g.bin: size 10 bytes is not a multiple of 16 \(4 × float32"):
         read_points(tmp_path / "g.bin")
 
 

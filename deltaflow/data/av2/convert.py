@@ -1,9 +1,14 @@
-"""One raw AV2 log → one HDF5 file (arrays per sweep, labels per consecutive pair)."""
+"""One raw AV2 log → one HDF5 file (arrays per sweep, labels per consecutive pair).
+
+A gap in the sweeps (an interval over 1.5 × the median) splits the log into segments
+(:mod:`deltaflow.data.checks`): the last sweep before a gap gets no labels, like the last sweep of
+the log, and the file records each segment's first timestamp (``schema.ATTR_SEGMENT_STARTS``).
+"""
 from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 import pyarrow.feather as feather
@@ -13,12 +18,18 @@ from deltaflow.data import schema
 from deltaflow.data.av2.flow import GTOptions, compute_flow_labels
 from deltaflow.data.av2.log import AV2Log, AV2LogError
 from deltaflow.data.av2.official_f32 import city_SE3_ego_f32, ego1_SE3_ego0_f32, transform_points_f32
-from deltaflow.data.h5io import LogWriter
+from deltaflow.data.h5io import LogWriter, segment_starts_attr
 from deltaflow.geometry import relative_pose, transform_points
 
 logger = logging.getLogger(__name__)
 
 NOMINAL_FRAME_RATE_HZ = 10.0  # AV2 sensor logs are 10 Hz (sweeps ≈100 ms apart)
+
+
+class ConvertResult(NamedTuple):
+    frames: int
+    points: int
+    segments: int  # 1 unless gaps in the sweeps split the log
 
 
 def file_attrs(log: AV2Log, options: GTOptions, frame_rate_hz: float, with_eval_mask: bool) -> dict:
@@ -33,6 +44,7 @@ def file_attrs(log: AV2Log, options: GTOptions, frame_rate_hz: float, with_eval_
         schema.ATTR_SOURCE_NUM_SWEEPS: len(stamps),
         schema.ATTR_MEASURED_INTERVAL_S: float(np.median(np.diff(stamps)) / 1e9) if len(stamps) > 1 else 0.0,
         schema.ATTR_HAS_EVAL_MASK: bool(with_eval_mask),
+        schema.ATTR_SEGMENT_STARTS: segment_starts_attr([stamps[i] for i in log.timing.starts]),
         "deltaflow_version": deltaflow.__version__,
     }
 
@@ -68,8 +80,8 @@ def convert_log(
     frame_rate_hz: float = NOMINAL_FRAME_RATE_HZ,
     on_frame: Callable[[], None] | None = None,
     compression: str | None = None,
-) -> tuple[int, int]:
-    """Write ``out_path`` for one log; returns (frames, points). Raises AV2LogError (nothing written)."""
+) -> ConvertResult:
+    """Write ``out_path`` for one log. Raises AV2LogError (nothing written)."""
     options = options or GTOptions()
     log = AV2Log(log_dir, allow_missing_annotations=options.allow_missing_annotations)
     stamps = log.lidar_timestamps
@@ -80,9 +92,9 @@ def convert_log(
         )
     masks_dir = None if eval_masks_dir is None else Path(eval_masks_dir)
     # Validate every input before writing anything.
+    timing = log.timing
+    log.check_poses()
     ground_map = log.ground_map()
-    for ts in stamps:
-        log.pose_qt(ts)
     tracks = {u: i + 1 for i, u in enumerate(log.track_uuids)}
 
     attrs = file_attrs(log, options, frame_rate_hz, masks_dir is not None)
@@ -104,7 +116,7 @@ def convert_log(
                 schema.LIDAR_ID: (sweep.laser_number >= 32).astype(np.uint8),
                 schema.LIDAR_DT: (sweep.offset_ns.astype(np.float64) / 1e9).astype(np.float32),
             }
-            if nxt is not None:
+            if nxt is not None and timing.has_successor(i):  # never a pair across a gap
                 pose1 = log.city_SE3_ego(nxt.timestamp_ns)
                 if options.arithmetic == "official":
                     T_labels = ego1_SE3_ego0_f32(*log.pose_qt(ts), *log.pose_qt(nxt.timestamp_ns))
@@ -131,4 +143,4 @@ def convert_log(
             if on_frame is not None:
                 on_frame()
             sweep = nxt
-    return frames, points
+    return ConvertResult(frames, points, timing.num_segments)

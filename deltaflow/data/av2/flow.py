@@ -110,12 +110,6 @@ def interior_indices(points: np.ndarray, ego_SE3_obj: np.ndarray, size_lwh: np.n
     return near[(a | b).all(axis=1)]
 
 
-def interior_mask(points: np.ndarray, ego_SE3_obj: np.ndarray, size_lwh: np.ndarray) -> np.ndarray:
-    mask = np.zeros(len(points), dtype=bool)
-    mask[interior_indices(points, ego_SE3_obj, size_lwh)] = True
-    return mask
-
-
 def box_motion_m(city_SE3_obj0: np.ndarray, city_SE3_obj1: np.ndarray, size_lwh: np.ndarray) -> float:
     """Largest displacement of the box's corners from t to t+1 in the city frame (per-corner norms).
 

@@ -4,9 +4,15 @@ Layout (``<log_dir>/``): ``sensors/lidar/<timestamp_ns>.feather`` (x, y, z in th
 lidars merged), ``city_SE3_egovehicle.feather``, optional ``calibration/egovehicle_SE3_sensor.feather``,
 ``annotations.feather`` (cuboids in the ego frame of their timestamp) and ``map/`` (ground-height
 raster + Sim(2) json). Every error is an :class:`AV2LogError` naming the log, the file and the field.
+
+Checks beyond the layout: two lidar files with one timestamp, a sweep with NaN/Inf, implausible
+(beyond a few km) or all-zero points, a pose file with two different rows for one timestamp
+(identical rows are merged) or a non-unit quaternion, and a sweep without a pose are errors; sweep
+timing (gaps split the log) is checked by :attr:`AV2Log.timing`.
 """
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -16,7 +22,10 @@ import pyarrow as pa
 import pyarrow.feather as feather
 
 from deltaflow.categories import CATEGORY_TO_INDEX
+from deltaflow.data.checks import SweepTiming, check_coordinates, sweep_timing
 from deltaflow.geometry import quat_to_rotation, se3_from_rt
+
+logger = logging.getLogger(__name__)
 
 LIDAR_COLUMNS = ("x", "y", "z", "intensity", "laser_number", "offset_ns")
 POSE_COLUMNS = ("timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
@@ -104,14 +113,24 @@ class AV2Log:
         lidar_dir = self.log_dir / "sensors" / "lidar"
         if not lidar_dir.is_dir():
             raise AV2LogError(f"log {self.log_id}: missing lidar folder {lidar_dir}")
-        stamps = []
-        for p in lidar_dir.glob("*.feather"):
+        file_of: dict[int, Path] = {}
+        for p in sorted(lidar_dir.glob("*.feather")):
             if not p.stem.isdigit():
                 raise AV2LogError(f"log {self.log_id}: lidar file {p} is not named <timestamp_ns>.feather")
-            stamps.append(int(p.stem))
-        if not stamps:
+            if int(p.stem) in file_of:  # e.g. a copy with a leading zero
+                raise AV2LogError(f"log {self.log_id}: lidar files {file_of[int(p.stem)]} and {p.name} have the "
+                                  f"same timestamp {int(p.stem)}")
+            file_of[int(p.stem)] = p
+        if not file_of:
             raise AV2LogError(f"log {self.log_id}: no sweeps in {lidar_dir}")
-        return sorted(stamps)
+        return sorted(file_of)
+
+    @cached_property
+    def timing(self) -> SweepTiming:
+        """Segments of the sweep sequence (a gap splits the log); raises for too-close sweeps."""
+        stamps = self.lidar_timestamps
+        return sweep_timing(stamps, lambda i: f"{stamps[i]}", lambda dt: f"{dt / 1e6:.1f} ms",
+                            f"log {self.log_id} ({self.log_dir / 'sensors' / 'lidar'})", AV2LogError)
 
     def lidar_path(self, timestamp_ns: int) -> Path:
         return self.log_dir / "sensors" / "lidar" / f"{timestamp_ns}.feather"
@@ -126,6 +145,8 @@ class AV2Log:
         if not np.isfinite(xyz).all():
             bad = int((~np.isfinite(xyz)).any(axis=1).sum())
             raise AV2LogError(f"log {self.log_id}: sweep {timestamp_ns} ({path}): {bad} points with NaN/Inf in x, y or z")
+        check_coordinates(xyz, f"log {self.log_id}: sweep {timestamp_ns} ({path})",
+                          ": not metres in the ego frame (a corrupt sweep?)", AV2LogError)
         return LidarSweep(
             timestamp_ns=timestamp_ns,
             points_ego=np.ascontiguousarray(xyz),
@@ -144,7 +165,31 @@ class AV2Log:
         trans = np.stack([_col(table, c, np.float64) for c in ("tx_m", "ty_m", "tz_m")], axis=1)
         if not (np.isfinite(quat).all() and np.isfinite(trans).all()):
             raise AV2LogError(f"log {self.log_id}: {path} has NaN/Inf in a pose column")
-        return {int(t): i for i, t in enumerate(stamps)}, quat, trans
+        norm_error = np.abs(np.linalg.norm(quat, axis=1) - 1.0)
+        if (norm_error > 1e-3).any():
+            i = int(np.argmax(norm_error))
+            raise AV2LogError(f"log {self.log_id}: {path}: timestamp {stamps[i]}: quaternion qw, qx, qy, qz has norm "
+                              f"{np.linalg.norm(quat[i]):.6f}, not 1")
+        return self._unique_pose_rows(path, stamps, quat, trans), quat, trans
+
+    def _unique_pose_rows(self, path: Path, stamps: np.ndarray, quat: np.ndarray, trans: np.ndarray) -> dict[int, int]:
+        """Timestamp → row. Identical duplicated rows are merged; different ones are an error (we
+        cannot tell which is right, and taking either would silently move every label)."""
+        row_of: dict[int, int] = {}
+        merged = 0
+        for i, t in enumerate(stamps.tolist()):
+            j = row_of.setdefault(t, i)
+            if j == i:
+                continue
+            row_i, row_j = np.r_[quat[i], trans[i]], np.r_[quat[j], trans[j]]
+            differ = [c for c, same in zip(POSE_COLUMNS[1:], row_i == row_j) if not same]
+            if differ:
+                raise AV2LogError(f"log {self.log_id}: {path}: timestamp {t} has two different poses (rows {j} and {i} "
+                                  f"differ in {', '.join(differ)})")
+            merged += 1
+        if merged:
+            logger.info("log %s: %s: merged %d duplicated identical pose rows", self.log_id, path, merged)
+        return row_of
 
     def pose_qt(self, timestamp_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """Raw (quaternion wxyz, translation) of ``city_SE3_ego`` at a sweep timestamp (float64)."""
@@ -156,6 +201,16 @@ class AV2Log:
             )
         i = row_of[timestamp_ns]
         return quat[i], trans[i]
+
+    def check_poses(self) -> None:
+        """Every sweep has a pose (else an error naming the sweeps without one)."""
+        row_of = self._poses[0]
+        missing = [t for t in self.lidar_timestamps if t not in row_of]
+        if missing:
+            shown = ", ".join(str(t) for t in missing[:3]) + (" …" if len(missing) > 3 else "")
+            raise AV2LogError(f"log {self.log_id}: {self.log_dir / 'city_SE3_egovehicle.feather'} has no pose for "
+                              f"{len(missing)} of {len(self.lidar_timestamps)} sweeps: {shown} (first: "
+                              f"{self.lidar_path(missing[0])})")
 
     def city_SE3_ego(self, timestamp_ns: int) -> np.ndarray:
         """(4, 4) float64 ego → city pose at a sweep timestamp."""
