@@ -114,7 +114,8 @@ def iter_frames(index: FrameIndex, entries: list[tuple[int, int]], predictions: 
                     p = points.astype(np.float64)
                     pred = pred.astype(np.float64) + (p @ ego_motion[:3, :3].T + ego_motion[:3, 3] - p)
             else:
-                positions = [max(fi - k, 0) for k in range(num_frames - 2, -1, -1)] + [fi + 1]
+                # history inside the frame's segment: it never reaches across a gap in the sweeps
+                positions = lf.history_positions(fi, num_frames)
                 stamps = [lf.timestamps[p] for p in positions]
                 frames = [points if t == ts else r.read(t, schema.LIDAR) for t in stamps]
                 poses = [r.read(t, schema.POSE).astype(np.float64) for t in stamps]

@@ -254,3 +254,35 @@ def test_compute_without_frames_is_an_error_not_nan_figures():
         ev.compute()
     ev.add_frame(**f)
     assert ev.compute()["num_frames"] == 1
+
+
+def test_model_history_stays_inside_a_segment(tmp_path):
+    """A log split by a gap (segment_starts): the history of the first frame after the gap repeats that
+    frame instead of reaching back across the gap."""
+    import h5py
+
+    from deltaflow.data import schema
+    from deltaflow.data.h5io import segment_starts_attr
+    from deltaflow.data.index import build_index
+    from deltaflow.metrics.runner import iter_frames
+    from tests.metrics.logs import write_log
+
+    path = tmp_path / "log-a.h5"
+    write_log(path, np.random.default_rng(0))
+    with h5py.File(path, "r+") as h5:   # the sweeps from 1300 on are a segment of their own
+        h5.attrs[schema.ATTR_SEGMENT_STARTS] = segment_starts_attr([1000, 1300])
+    index = build_index(tmp_path)
+
+    class Recorder:
+        config = type("C", (), {"num_frames": 4})()
+        seen: dict = {}
+
+        def predict(self, frames, poses, ground=None):
+            self.seen[len(self.seen)] = [int(round(p[0, 3])) for p in poses]   # x of each pose = 100 + position
+            return np.zeros((len(frames[-2]), 3), np.float32)
+
+    model = Recorder()
+    entries = [(0, fi) for fi in (1, 3)]
+    list(iter_frames(index, entries, model=model, mask_mode="all", need_labels=False))
+    assert model.seen[0] == [100, 100, 101, 102]    # segment 1: padded with its first frame (position 0)
+    assert model.seen[1] == [103, 103, 103, 104]    # segment 2 starts at position 3: no frame of segment 1
