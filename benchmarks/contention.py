@@ -91,10 +91,14 @@ def run_contention(load: int | None = None, repeats: int = 5, policy: str = "aut
     import torch
 
     import deltaflow
-    from deltaflow.ops.threads import set_thread_policy
     from model_speed import make_frames
 
-    set_thread_policy(policy)
+    try:
+        from deltaflow.ops.threads import set_thread_policy
+    except ImportError:   # a deltaflow from before the thread policy (to measure "before" on one machine)
+        policy = "none (deltaflow without a thread policy)"
+    else:
+        set_thread_policy(policy)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     load = cores if load is None else load
     default_threads = torch.get_num_threads()

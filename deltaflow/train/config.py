@@ -1,16 +1,19 @@
-"""Validated ``data:`` and ``train:`` sections of a preset, and the whole run configuration.
+"""Validated ``model:``, ``data:`` and ``train:`` sections of a preset, and the whole run configuration.
 
-A preset YAML has three sections: ``model`` (validated by the model registry), ``data`` and
-``train`` (validated here). Unknown keys anywhere are errors naming the valid keys.
+A preset YAML has three sections: ``model`` (the config class the model registry holds for
+``model.name``), ``data`` (with its typed ``augment`` section) and ``train``. Each section is validated
+once, by :func:`build_run_config`, into typed objects; unknown keys anywhere are errors naming the
+valid keys. ``RunConfig.to_dict()`` is the plain dict checkpoints keep (``hyper_parameters["config"]``).
 """
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, SerializeAsAny, field_validator, model_validator
 
 from deltaflow.config import ConfigError, StrictModel, deep_update, load_preset_dict, parse_overrides, validate
+from deltaflow.data.augment import AugmentConfig
 from deltaflow.losses.config import LossConfig
 
 SECTIONS = ("model", "data", "train")
@@ -26,27 +29,7 @@ class DataConfig(StrictModel):
     batch_size: int = Field(2, ge=1, description="samples per device and step (global = × devices × nodes)")
     val_batch_size: int = Field(1, ge=1)
     num_workers: int = Field(2, ge=0)
-    augment: dict[str, Any] | None = Field(
-        None, description="deltaflow.data.dataset.AugmentConfig fields; null = no augmentation"
-    )
-
-    @field_validator("augment")
-    @classmethod
-    def _check_augment(cls, v):
-        if v is not None:
-            augment_config(v)  # validate now so a typo fails before training starts
-        return v
-
-
-def augment_config(data: dict[str, Any] | None):
-    """The dataset's ``AugmentConfig`` built from a dict (None stays None)."""
-    if data is None:
-        return None
-    from deltaflow.data.dataset import AugmentConfig
-
-    if isinstance(data, AugmentConfig):
-        return data
-    return validate(AugmentConfig, data, "data.augment")
+    augment: AugmentConfig | None = Field(None, description="training augmentation; null = none")
 
 
 class TrainConfig(StrictModel):
@@ -70,8 +53,12 @@ class TrainConfig(StrictModel):
     precision: Literal["32-true", "16-mixed", "bf16-mixed"] = "32-true"
     sync_batchnorm: bool = Field(True, description="SyncBatchNorm under multi-GPU DDP (torch has no CPU version)")
     save_top_k: int = Field(3, ge=-1, description="best checkpoints kept by val Mean Dynamic normalized EPE")
+    checkpoint_every_minutes: float | None = Field(
+        10.0, gt=0, description="refresh the resumable last.ckpt at least this often (a kill loses at most "
+        "this much training); null = only at epoch ends and checkpoint_every_n_steps"
+    )
     checkpoint_every_n_steps: int | None = Field(
-        None, ge=1, description="also refresh last.ckpt every N steps (resume after a pre-emption mid-epoch)"
+        None, ge=1, description="also refresh last.ckpt every N optimiser steps"
     )
     val_every_n_epochs: int = Field(1, ge=1)
     limit_val_batches: int | float = Field(1.0, description="fraction or number of val batches per validation")
@@ -91,28 +78,38 @@ class TrainConfig(StrictModel):
 
 
 class RunConfig(StrictModel):
-    """A whole preset: the model section stays a dict (the registry validates it per model name)."""
+    """A whole preset, each section a validated object; ``model`` is the config of the registered model."""
 
-    model: dict[str, Any]
+    model: SerializeAsAny[StrictModel]
     data: DataConfig = DataConfig()
     train: TrainConfig = TrainConfig()
     preset: str | None = None
 
-    @field_validator("model")
+    @field_validator("model", mode="before")
     @classmethod
-    def _check_model(cls, v):
-        from deltaflow.models.registry import build_config
+    def _model_config(cls, v):
+        # A dict (a checkpoint's hyper-parameters) goes through the registry; an object must be the
+        # config class registered under its name, so every RunConfig holds a model it can build.
+        from deltaflow.models.registry import build_config, config_class
 
-        build_config(v)
+        if isinstance(v, dict):
+            return build_config(v)
+        if config_class(getattr(v, "name", None)) is not type(v):
+            raise ValueError(f"model must be a mapping or a registered model config, got {type(v).__name__}")
         return v
 
     def model_config_obj(self):
-        from deltaflow.models.registry import build_config
-
-        return build_config(self.model)
+        """The typed model config: ``self.model`` (kept for callers written when the section was a dict)."""
+        return self.model
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain dict of every section, with the model's resolved defaults (what checkpoints keep)."""
         return self.model_dump(mode="json")
+
+    @classmethod
+    def from_dict(cls, sections: dict[str, Any]) -> "RunConfig":
+        """A RunConfig from :meth:`to_dict`'s shape (a checkpoint's ``hyper_parameters["config"]``)."""
+        return build_run_config(sections, preset=sections.get("preset"))
 
 
 def load_run_config(preset: str | Path, overrides: list[str] | None = None) -> RunConfig:
@@ -131,14 +128,20 @@ def load_run_config(preset: str | Path, overrides: list[str] | None = None) -> R
 
 
 def build_run_config(sections: dict[str, Any], preset: str | None = None) -> RunConfig:
-    """Validate each section with its own class, so an error lists the keys valid where it occurred."""
+    """Validate each section once with its own class, so an error lists the keys valid where it occurred."""
     from deltaflow.models.registry import build_config
 
+    unknown = sorted(set(sections) - set(SECTIONS) - {"preset"})
+    if unknown:
+        raise ConfigError(f"unknown section(s) {unknown}; valid sections: {list(SECTIONS)}")
     model = sections.get("model")
     if not isinstance(model, dict):
         raise ConfigError("the model section must be a mapping with at least `name`")
-    build_config(model)
-    data = validate(DataConfig, sections.get("data") or {}, "data")
+    model = build_config(model)
+    data = dict(sections.get("data") or {})
+    if data.get("augment") is not None:
+        data["augment"] = validate(AugmentConfig, data["augment"], "data.augment")
+    data = validate(DataConfig, data, "data")
     train = dict(sections.get("train") or {})
     train["loss"] = validate(LossConfig, train.get("loss") or {}, "train.loss")
     train = validate(TrainConfig, train, "train")

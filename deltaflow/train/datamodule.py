@@ -6,7 +6,7 @@ from pathlib import Path
 import lightning as L
 from torch.utils.data import DataLoader, Dataset
 
-from deltaflow.train.config import DataConfig, augment_config
+from deltaflow.train.config import DataConfig
 from deltaflow.train.sampler import EpochIndexedDataset, ResumableDataLoader, ShardedEpochSampler
 
 
@@ -57,7 +57,7 @@ class SceneFlowDataModule(L.LightningDataModule):
         if self.train_dataset is None and stage in (None, "fit"):
             self.train_dataset = SceneFlowDataset(
                 resolve_split_dir(self.data_dir, cfg.train), self.num_frames, index=cfg.train_index,
-                augment=augment_config(cfg.augment), seed=self.seed,
+                augment=cfg.augment, seed=self.seed,
             )
         if self.val_dataset is None and cfg.val is not None:
             self.val_dataset = SceneFlowDataset(
@@ -83,14 +83,19 @@ class SceneFlowDataModule(L.LightningDataModule):
         self.setup("fit")
         return self._train_sampler().batches_per_epoch()
 
+    def check_train_data(self, world_size: int | None = None) -> None:
+        """Raise, before any training, when the training split cannot give one step of labelled samples."""
+        self.setup("fit")
+        _check_labels(self.train_dataset, self.config)
+        world = self._rank_world()[1] if world_size is None else world_size
+        n = len(self.train_dataset)
+        if n < self.config.batch_size * world:
+            raise ValueError(f"{n} training samples are fewer than one step of {self.config.batch_size} × {world} "
+                             f"ranks: lower data.batch_size or add data")
+
     def train_dataloader(self) -> DataLoader:
+        self.check_train_data()
         sampler = self._train_sampler()
-        world = sampler.world_size
-        if sampler.batches_per_epoch() == 0:
-            raise ValueError(
-                f"{len(self.train_dataset)} training samples are fewer than one step of "
-                f"{self.config.batch_size} × {world} ranks: lower data.batch_size or add data"
-            )
         return ResumableDataLoader(EpochIndexedDataset(self.train_dataset), sampler, self._trained_batches_this_epoch,
                                    **self._loader_kwargs())
 
@@ -106,3 +111,35 @@ class SceneFlowDataModule(L.LightningDataModule):
     def _trained_batches_this_epoch(self) -> int:
         # `processed` counts batches whose training step ran, also while on_train_batch_end saves.
         return int(self.trainer.fit_loop.epoch_loop.batch_progress.current.processed)
+
+
+def _check_labels(dataset: Dataset, config: DataConfig) -> None:
+    """A split read from logs (not given in memory) must have ground-truth flow on every training frame:
+    say so when logs have none (the AV2 test split, ``deltaflow preprocess folder``), rather than
+    "0 training samples" or a failed batch hours later."""
+    index = getattr(dataset, "frame_index", None)
+    if index is None:
+        return
+    logs = index.logs
+    where = logs[0].path.parent if logs else config.train
+    frames = sum(len(lf.timestamps) for lf in logs)
+    labelled = sum(sum(lf.has_flow) for lf in logs)
+    if labelled == 0:
+        raise ValueError(
+            f"{where}: no ground-truth flow in its {len(logs)} log(s) ({frames} frames), and training needs it: "
+            f"these are unannotated logs (such as the AV2 test split or `deltaflow preprocess folder` output); "
+            f"point data.train at logs that `deltaflow preprocess av2` made from annotated logs"
+        )
+    unlabelled = [(li, fi) for li, fi in getattr(dataset, "entries", []) if not logs[li].has_flow[fi]]
+    if unlabelled:
+        li, fi = unlabelled[0]
+        raise ValueError(
+            f"{where}: {len(unlabelled)} of the {len(dataset)} frames of data.train_index={config.train_index} "
+            f"have no ground-truth flow (first: {logs[li].path.name} frame {logs[li].timestamps[fi]}): "
+            f"use data.train_index=flow to train on the {labelled} labelled frames"
+        )
+    if len(dataset) == 0:
+        raise ValueError(
+            f"{where}: none of the {labelled} labelled frames has a next frame in its log to pair with: "
+            f"training needs logs of at least two consecutive labelled sweeps"
+        )

@@ -18,17 +18,19 @@ DYNAMIC_CLASSES = ("CAR", "OTHER_VEHICLES", "PEDESTRIAN", "WHEELED_VRU")
 
 
 class SceneFlowModule(L.LightningModule):
-    """``config`` is a RunConfig as a plain dict (saved in the checkpoint's ``hyper_parameters``)."""
+    """``config``: a validated RunConfig, or its plain dict (a checkpoint's ``hyper_parameters["config"]``,
+    which is what is saved there either way)."""
 
-    def __init__(self, config: dict[str, Any]):
+    def __init__(self, config: RunConfig | dict[str, Any]):
         super().__init__()
-        self.save_hyperparameters()
-        self.run_config = RunConfig.model_validate(config)
+        self.run_config = config if isinstance(config, RunConfig) else RunConfig.from_dict(config)
+        # The plain dict, not the object: checkpoints stay readable without unpickling pydantic classes.
+        self.save_hyperparameters({"config": self.run_config.to_dict()})
         from deltaflow.models.registry import build_model
 
-        self.model = build_model(self.run_config.model_config_obj())
+        self.model = build_model(self.run_config.model)
         if not any(p.requires_grad for p in self.model.parameters()):
-            name = self.run_config.model.get("name")
+            name = self.run_config.model.name
             raise ConfigError(f"model {name!r} has no trainable weights (it optimises per frame or predicts ego "
                               f"motion): there is nothing to train; score it with `deltaflow eval DATA --model {name}`")
         self.loss_fn = build_loss(self.run_config.train.loss)

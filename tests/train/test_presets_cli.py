@@ -4,7 +4,7 @@ import json
 import pytest
 
 from deltaflow.cli.main import main
-from deltaflow.config import ConfigError, list_presets
+from deltaflow.config import ConfigError, list_presets, load_preset_dict
 from deltaflow.models.deltaflow import DeltaFlowConfig
 from deltaflow.train.config import load_run_config
 
@@ -12,7 +12,7 @@ from deltaflow.train.config import load_run_config
 @pytest.mark.parametrize("preset", list_presets())
 def test_every_preset_validates(preset):
     cfg = load_run_config(preset)
-    assert cfg.preset == preset and cfg.model["name"]
+    assert cfg.preset == preset and cfg.model.name
 
 
 @pytest.mark.parametrize("preset", ["deltaflow-av2-leaderboard", "deltaflow-local", "deltaflow-cpu-small"])
@@ -26,24 +26,23 @@ def test_deltaflow_presets_use_the_paper_loss(preset):
 def test_paper_recipes():
     lb = load_run_config("deltaflow-av2-leaderboard")
     assert (lb.train.lr, lb.train.min_lr, lb.train.lr_schedule, lb.train.warmup_epochs) == (2e-3, 2e-4, "cosine", 2)
-    assert lb.model["voxel_size"] == [0.15] * 3 and lb.model["num_frames"] == 5 and lb.model["decay_factor"] == 0.4
+    assert lb.model.voxel_size == (0.15,) * 3 and lb.model.num_frames == 5 and lb.model.decay_factor == 0.4
     local = load_run_config("deltaflow-local")
     assert (local.train.lr, local.train.lr_schedule, local.train.max_epochs) == (4e-3, "constant", 15)
-    assert local.model["point_cloud_range"] == [-51.2, -51.2, -3.2, 51.2, 51.2, 3.2]
+    assert local.model.point_cloud_range == (-51.2, -51.2, -3.2, 51.2, 51.2, 3.2)
 
 
 def test_cpu_small_grid_is_divisible_by_16():
-    cfg = load_run_config("deltaflow-cpu-small")
-    model = DeltaFlowConfig.model_validate(cfg.model)
-    assert model.grid_size == (384, 384, 32)
+    model = load_run_config("deltaflow-cpu-small").model
+    assert isinstance(model, DeltaFlowConfig) and model.grid_size == (384, 384, 32)
     assert all(n % 16 == 0 for n in model.grid_size)
-    assert "allow_indivisible_grid" not in cfg.model
+    assert not model.allow_indivisible_grid and "allow_indivisible_grid" not in load_preset_dict("deltaflow-cpu-small")["model"]
 
 
 def test_dotted_overrides_and_unknown_keys():
     cfg = load_run_config("deltaflow-cpu-small", ["train.lr=1e-3", "model.num_frames=2", "train.loss.name=deflow",
                                                   "data.augment=null"])
-    assert cfg.train.lr == 1e-3 and cfg.model["num_frames"] == 2 and cfg.train.loss.name == "deflow"
+    assert cfg.train.lr == 1e-3 and cfg.model.num_frames == 2 and cfg.train.loss.name == "deflow"
     assert cfg.data.augment is None
     with pytest.raises(ConfigError, match="lrr: unknown key"):
         load_run_config("deltaflow-cpu-small", ["train.lrr=1"])
