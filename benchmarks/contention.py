@@ -6,7 +6,8 @@ running small operations — at torch's default thread count and at one thread, 
 
 The neighbours are started and stopped here and stop by themselves after ``--max-seconds``. Each
 condition times ``model.predict`` (the public path) on the real AV2 pair + history at 5 frames of the
-leaderboard preset; latency = median of the repeats after one warm-up. ``model_speed.py`` prints the
+leaderboard preset; latency = median of the repeats after one warm-up, the two thread counts
+interleaved round by round. ``model_speed.py`` prints the
 same table as its ``contention`` section.
 """
 from __future__ import annotations
@@ -69,24 +70,29 @@ class Neighbours:
                 p.terminate()
 
 
-def _latency(model, frames, poses, threads: int, repeats: int) -> float:
+def _latencies(model, frames, poses, thread_counts, repeats: int) -> dict[int, float]:
+    """Median predict time per thread count, the counts interleaved round by round (in alternating
+    order), so that a slow spell of the machine or of a neighbour hits both alike."""
     import torch
 
     before = torch.get_num_threads()
-    torch.set_num_threads(threads)
+    times: dict[int, list[float]] = {t: [] for t in thread_counts}
     try:
-        model.predict(frames, poses)   # warm-up
-        times = []
-        for _ in range(repeats):
-            t = time.perf_counter()
+        for t in thread_counts:   # warm-up
+            torch.set_num_threads(t)
             model.predict(frames, poses)
-            times.append(time.perf_counter() - t)
+        for r in range(repeats):
+            for t in (thread_counts if r % 2 == 0 else thread_counts[::-1]):
+                torch.set_num_threads(t)
+                start = time.perf_counter()
+                model.predict(frames, poses)
+                times[t].append(time.perf_counter() - start)
     finally:
         torch.set_num_threads(before)
-    return statistics.median(times)
+    return {t: statistics.median(v) for t, v in times.items()}
 
 
-def run_contention(load: int | None = None, repeats: int = 5, policy: str = "auto", max_seconds: float = 240.0,
+def run_contention(load: int | None = None, repeats: int = 8, policy: str = "auto", max_seconds: float = 240.0,
                    preset: str = "deltaflow-av2-leaderboard") -> dict:
     import torch
 
@@ -109,13 +115,13 @@ def run_contention(load: int | None = None, repeats: int = 5, policy: str = "aut
     rows = []
     for name, kind, count in conditions:
         row = {"condition": name, "load_average_before": os.getloadavg()[0]}
+        counts = (default_threads, 1) if default_threads > 1 else (1,)
         if kind is None:
-            for threads in (default_threads, 1):
-                row[f"t{threads}"] = _latency(model, frames, poses, threads, repeats)
+            lat = _latencies(model, frames, poses, counts, repeats)
         else:
             with Neighbours(kind, count, max_seconds):
-                for threads in (default_threads, 1):
-                    row[f"t{threads}"] = _latency(model, frames, poses, threads, repeats)
+                lat = _latencies(model, frames, poses, counts, repeats)
+        row.update({f"t{t}": v for t, v in lat.items()})
         row["load_average_after"] = os.getloadavg()[0]
         rows.append(row)
     alone = rows[0]
@@ -145,7 +151,7 @@ def print_table(res: dict) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--load", type=int, default=None, help="CPU-bound neighbours (default: the number of cores)")
-    ap.add_argument("--repeats", type=int, default=5, help="timed predicts per cell (median)")
+    ap.add_argument("--repeats", type=int, default=8, help="timed predicts per cell (median), thread counts interleaved")
     ap.add_argument("--thread-policy", choices=("auto", "fixed"), default="auto", help="deltaflow's thread policy")
     ap.add_argument("--max-seconds", type=float, default=240.0, help="each neighbour stops by itself after this")
     args = ap.parse_args()
