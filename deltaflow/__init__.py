@@ -13,7 +13,7 @@ __version__ = "0.1.0"
 # Imported on first attribute access (PEP 562): torch and h5py load only when needed.
 SUBPACKAGES = ("data", "metrics", "models", "losses", "ops", "sim", "train", "viz")
 
-__all__ = ["__version__", "load", *SUBPACKAGES]
+__all__ = ["__version__", "FlowStream", "load", *SUBPACKAGES]
 
 
 def load(source, **overrides):
@@ -24,10 +24,14 @@ def load(source, **overrides):
 
 
 def __getattr__(name: str):
+    if name == "FlowStream":   # online inference (deltaflow/models/stream.py)
+        from deltaflow.models.stream import FlowStream
+
+        return FlowStream
     if name in SUBPACKAGES:
         return importlib.import_module(f"deltaflow.{name}")
     raise AttributeError(f"module 'deltaflow' has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(SUBPACKAGES))
+    return sorted(set(globals()) | set(SUBPACKAGES) | {"FlowStream"})

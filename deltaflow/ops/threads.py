@@ -5,7 +5,8 @@ scatter-adds), each ending in a barrier that waits for every intra-op thread. Wh
 the cores (data-loader workers, a second model, a shared server) the barrier waits for the scheduler to
 run a descheduled thread, and a 0.4 s forward became 1.3–45 s, slower than the same forward on one
 thread. So, by default (policy ``"auto"``), each forward counts the cores that other processes are using
-right now (the kernel's count of runnable tasks, less this process's own) and runs on at most the cores
+right now (the kernel's count of runnable tasks, less this process's own, the least of three looks 1 ms
+apart) and runs on at most the cores
 that are free, never fewer than one, never more than ``torch.get_num_threads()``; torch's setting is
 restored when the forward ends. Results do not depend on the thread count (every reduction here is
 ordered; tests check it bit for bit). ``"fixed"`` leaves torch's thread count alone.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Literal
@@ -27,6 +29,9 @@ ThreadPolicy = Literal["auto", "fixed"]
 THREAD_POLICIES: tuple[str, ...] = ("auto", "fixed")
 
 _policy: ThreadPolicy = "auto"
+# How the load is read at the start of a forward (see runnable_elsewhere): about 2 ms when busy, less idle.
+SAMPLES = 3
+SAMPLE_GAP_S = 0.001
 
 
 def set_thread_policy(policy: ThreadPolicy) -> None:
@@ -59,9 +64,9 @@ def _usable_cores() -> int:
         return os.cpu_count() or 1
 
 
-def runnable_elsewhere() -> int | None:
-    """Tasks of other processes running or waiting for a core right now (None where the kernel does not
-    tell: not Linux). ``procs_running`` of /proc/stat counts every runnable task, ours included."""
+def _runnable_now() -> int | None:
+    """Tasks of other processes running or waiting for a core at this instant (None where the kernel does
+    not tell: not Linux). ``procs_running`` of /proc/stat counts every runnable task, ours included."""
     try:
         text = Path("/proc/stat").read_text()
     except OSError:
@@ -77,6 +82,24 @@ def runnable_elsewhere() -> int | None:
         except (OSError, IndexError):
             continue
     return max(0, total - max(ours, 1))
+
+
+def runnable_elsewhere(samples: int = SAMPLES, gap_s: float = SAMPLE_GAP_S) -> int | None:
+    """Cores that other processes keep busy: the fewest runnable tasks of theirs over ``samples`` looks
+    ``gap_s`` apart. A process that computes is runnable at every look; a kernel worker or a short task
+    that happens to run at one look is not counted (measured here: an idle machine read as busy once in
+    300 tries with 3 looks 1 ms apart, 2 in 100 with one look)."""
+    counts = []
+    for i in range(samples):
+        n = _runnable_now()
+        if n is None:
+            return None
+        counts.append(n)
+        if n == 0:
+            break
+        if i + 1 < samples:
+            time.sleep(gap_s)
+    return min(counts)
 
 
 def threads_for_forward() -> int:
