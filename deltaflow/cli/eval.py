@@ -34,7 +34,7 @@ def add_source_options(p) -> None:
     """Where the predictions come from (``eval`` and ``submit``), and the model's options."""
     p.add_argument("data", type=Path, help="folder of preprocessed .h5 logs (or one .h5 file)")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--predictions", metavar="NAME", help="prediction dataset stored in each timestamp group")
+    src.add_argument("--predictions", metavar="NAME", help="prediction dataset stored in each timestamp group, or a FLOWS.h5 of `deltaflow predict DATA`")
     src.add_argument("--model", metavar="SOURCE", help="checkpoint file or preset name (deltaflow.load)")
     p.add_argument("--flow-convention", choices=("with_ego", "ego_removed"), default="with_ego",
                    help="what the stored predictions hold: total flow (default, like 'flow') or ego-removed")

@@ -34,6 +34,7 @@ from deltaflow.atomic_write import OutputError, prepare_dir, prepare_parent, wri
 from deltaflow.data import schema
 from deltaflow.data.h5io import open_log
 from deltaflow.data.index import FrameIndex, build_index
+from deltaflow.data.prediction_file import KIND, is_prediction_file, read_prediction
 from deltaflow.metrics.evaluator import SceneFlowEvaluator
 from deltaflow.metrics.runner import MASK_MODES, expected_submission_rows, iter_frames, select_entries
 
@@ -75,10 +76,20 @@ def _check_source(predictions, model) -> None:
 
 
 def _check_predictions(index: FrameIndex, entries: list[tuple[int, int]], name: str) -> None:
-    """The first frame of each log to read holds the dataset ``name`` (a typo fails before any work)."""
+    """The first frame of each log to read holds the dataset ``name`` (a typo fails before any work), or,
+    for a FLOWS.h5 of ``deltaflow predict DATA``, that file has each log's first frame."""
     first: dict[int, int] = {}
     for li, fi in entries:
         first.setdefault(li, fi)
+    if is_prediction_file(name):
+        import h5py
+
+        with h5py.File(name, "r") as h5:
+            for li, fi in first.items():
+                read_prediction(h5, index.logs[li].log_id, index.logs[li].timestamps[fi], name)
+        return
+    if name.endswith(".h5") and Path(name).exists():
+        raise ValueError(f"{name}: not a predictions file of `deltaflow predict DATA` (no {KIND!r} attribute)")
     for li, fi in first.items():
         lf = index.logs[li]
         ts = lf.timestamps[fi]

@@ -22,6 +22,7 @@ import numpy as np
 from deltaflow.data import schema
 from deltaflow.data.h5io import LogReader
 from deltaflow.data.index import FrameIndex
+from deltaflow.data.prediction_file import is_prediction_file, read_prediction
 from deltaflow.geometry import inverse_se3
 
 MASK_MODES = ("auto", "eval_mask", "non_ground", "all")
@@ -81,13 +82,15 @@ def _read_mask(r: LogReader, ts: int, n: int, mode: str, where: str) -> tuple[np
 def iter_frames(index: FrameIndex, entries: list[tuple[int, int]], predictions: str | None = None,
                 model=None, flow_convention: str = "with_ego", mask_mode: str = "auto",
                 need_labels: bool = True) -> Iterator[EvalFrame]:
-    """Yield an :class:`EvalFrame` per entry; exactly one of ``predictions`` (a dataset name) or ``model``."""
+    """Yield an :class:`EvalFrame` per entry; exactly one of ``predictions`` (a dataset name in the logs, or
+    the path of a FLOWS.h5 that ``deltaflow predict DATA`` wrote) or ``model``."""
     if (predictions is None) == (model is None):
         raise ValueError("give exactly one of a prediction dataset name or a model")
     if mask_mode not in MASK_MODES:
         raise ValueError(f"mask must be one of {MASK_MODES}, got {mask_mode!r}")
     num_frames = None if model is None else int(model.config.num_frames)
     readers: dict[int, LogReader] = {}
+    flows_file = h5py.File(predictions, "r") if predictions is not None and is_prediction_file(predictions) else None
     try:
         for li, fi in entries:
             lf = index.logs[li]
@@ -105,9 +108,12 @@ def iter_frames(index: FrameIndex, entries: list[tuple[int, int]], predictions: 
             else:
                 ego_motion = inverse_se3(r.read(ts_next, schema.POSE)) @ r.read(ts, schema.POSE).astype(np.float64)
             if predictions is not None:
-                if not r.has(ts, predictions):
+                if flows_file is not None:   # FLOWS.h5 of `deltaflow predict DATA`
+                    pred = read_prediction(flows_file, lf.log_id, ts, predictions)
+                elif not r.has(ts, predictions):
                     raise ValueError(f"{where}: no prediction dataset {predictions!r} (has {', '.join(r.datasets(ts))})")
-                pred = r.read(ts, predictions)
+                else:
+                    pred = r.read(ts, predictions)
                 if pred.shape != (n, 3):
                     raise ValueError(f"{where}: prediction {predictions!r} has shape {pred.shape}, expected ({n}, 3)")
                 if flow_convention == "ego_removed":
@@ -137,6 +143,8 @@ def iter_frames(index: FrameIndex, entries: list[tuple[int, int]], predictions: 
     finally:
         for old in readers.values():
             old.close()
+        if flows_file is not None:
+            flows_file.close()
 
 
 def expected_submission_rows(index: FrameIndex, version: str) -> dict[str, dict[int, int]]:
