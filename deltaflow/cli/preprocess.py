@@ -44,7 +44,9 @@ poses (DIR/poses.txt or DIR/poses.npy, or --poses FILE), world_SE3_ego per frame
   text   one line per frame in frame order: 12 numbers (3x4 row-major, KITTI poses.txt) or 16 (4x4),
          separated by spaces or commas; or the frame stem then 12 or 16 numbers (lines matched by stem;
          a stem repeated with the same pose is merged, with another pose an error). Lines starting
-         with # are comments."""
+         with # are comments.
+  none   --odometry kiss-icp estimates them from the scans (LiDAR odometry; the first scan is the world
+         frame; the file's pose_source attribute says so)."""
 
 BIN_LAYOUT_HELP = (
     "layout of the records of .bin files: comma-separated column names, which must include x, y and z "
@@ -98,6 +100,11 @@ def register(subparsers) -> None:
     f.add_argument("out", type=Path, help="output .h5 file (a folder → <folder>/<DIR name>.h5)")
     f.add_argument("--poses", type=Path, default=None, metavar="FILE",
                    help="poses file (default DIR/poses.txt or DIR/poses.npy)")
+    f.add_argument("--odometry", choices=["kiss-icp"], default=None,
+                   help="no poses: estimate them from the scans with KISS-ICP LiDAR odometry (pip install "
+                        "kiss-icp); the first scan's frame is the world frame, and a trajectory summary is printed")
+    f.add_argument("--odometry-max-range", type=float, default=100.0, metavar="M",
+                   help="KISS-ICP's maximum range in metres (default 100; its voxel size is range / 100)")
     f.add_argument("--frame-rate", type=float, default=10.0, help="frame rate in Hz (default 10)")
     f.add_argument("--ground", choices=["ransac", "none"], default="ransac",
                    help="ground points: a RANSAC plane per frame (default), or none")
@@ -140,7 +147,12 @@ def _run_folder(args: argparse.Namespace) -> int:
     layout = args.bin_layout if args.bin_layout is not None else args.bin_columns
     out = args.out / f"{args.dir.resolve().name}.h5" if args.out.is_dir() else args.out
     s = preprocess_folder(args.dir, out, args.poses, args.frame_rate, args.ground, args.ground_threshold,
-                          DEFAULT_BIN_LAYOUT if layout is None else layout, progress=not args.no_progress)
+                          DEFAULT_BIN_LAYOUT if layout is None else layout, progress=not args.no_progress,
+                          odometry=args.odometry, odometry_max_range_m=args.odometry_max_range)
+    if s.get("odometry"):
+        from deltaflow.data.odometry import describe_summary
+
+        print(describe_summary(s["odometry"]))
     gaps = f", {s['segments']} segments (split at gaps)" if s["segments"] > 1 else ""
     nan = f", {s['nan_points_dropped']:,} NaN/Inf points dropped" if s["nan_points_dropped"] else ""
     print(f"frames: {s['frames']}, points: {s['points']:,}{gaps}{nan}, time: {s['seconds']:.1f} s → {s['out']}")

@@ -46,6 +46,7 @@ from tqdm import tqdm
 from deltaflow.data import schema
 from deltaflow.data.checks import MAX_ABS_COORD_M, SweepTiming, check_coordinates, sweep_timing
 from deltaflow.data.ground_fit import ground_mask_ransac
+from deltaflow.data.odometry import odometry_poses, trajectory_summary
 from deltaflow.data.h5io import LogWriter, segment_starts_attr
 from deltaflow.geometry import check_rigid, relative_pose
 
@@ -53,6 +54,10 @@ logger = logging.getLogger(__name__)
 
 POINT_SUFFIXES = (".npy", ".bin", ".ply", ".pcd")
 MAX_NAN_SHARE = 0.9  # organised clouds have many no-return (NaN) points, but not nearly all of them
+
+
+# Where the poses came from: "poses file" or the odometry that estimated them.
+ATTR_POSE_SOURCE = "pose_source"
 
 
 class FolderDataError(ValueError):
@@ -511,18 +516,24 @@ def find_poses(folder: Path, poses_path: str | Path | None) -> Path:
         return Path(poses_path)
     found = [c for c in (folder / "poses.txt", folder / "poses.npy") if c.is_file()]
     if not found:
-        raise FolderDataError(f"{folder}: no poses.txt or poses.npy (pass --poses FILE)")
+        raise FolderDataError(f"{folder}: no poses.txt or poses.npy (pass --poses FILE, or --odometry kiss-icp to "
+                              f"estimate them from the scans)")
     return found[0]
 
 
 def preprocess_folder(folder: str | Path, out_path: str | Path, poses_path: str | Path | None = None,
                       frame_rate_hz: float = 10.0, ground: str = "ransac", ground_threshold_m: float = 0.3,
                       bin_layout: BinLayout | str | int = DEFAULT_BIN_LAYOUT, progress: bool = True,
-                      seed: int = 0) -> dict:
+                      seed: int = 0, odometry: str | None = None, odometry_max_range_m: float = 100.0) -> dict:
     """Write ``out_path`` (one HDF5 log, deltaflow layout without flow labels); returns a summary dict
-    (frames, points, segments, NaN/Inf points dropped, seconds, out). Bad input raises FolderDataError
-    and leaves no file at ``out_path`` (see the module doc)."""
+    (frames, points, segments, NaN/Inf points dropped, seconds, out; with ``odometry="kiss-icp"`` the poses
+    come from LiDAR odometry and ``odometry`` holds its trajectory summary). Bad input raises
+    FolderDataError and leaves no file at ``out_path`` (see the module doc)."""
     folder, out_path = Path(folder), Path(out_path)
+    if odometry not in (None, "kiss-icp"):
+        raise ValueError(f"odometry must be 'kiss-icp' or none, got {odometry!r}")
+    if odometry is not None and poses_path is not None:
+        raise ValueError(f"give either a poses file ({poses_path}) or --odometry {odometry}, not both")
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: not a folder")
     if ground not in ("ransac", "none"):
@@ -534,7 +545,7 @@ def preprocess_folder(folder: str | Path, out_path: str | Path, poses_path: str 
     layout = BinLayout.coerce(bin_layout)
     try:
         return _write_folder_log(folder, out_path, poses_path, frame_rate_hz, ground, ground_threshold_m, layout,
-                                 progress, seed)
+                                 progress, seed, odometry, odometry_max_range_m)
     except Exception:
         if out_path.is_file():  # an earlier result: no longer what this folder gives
             out_path.unlink()
@@ -542,7 +553,8 @@ def preprocess_folder(folder: str | Path, out_path: str | Path, poses_path: str 
 
 
 def _write_folder_log(folder: Path, out_path: Path, poses_path, frame_rate_hz: float, ground: str,
-                      ground_threshold_m: float, layout: BinLayout, progress: bool, seed: int) -> dict:
+                      ground_threshold_m: float, layout: BinLayout, progress: bool, seed: int,
+                      odometry: str | None = None, odometry_max_range_m: float = 100.0) -> dict:
     t0 = time.perf_counter()
     frames = list_frames(folder)
     files, keys = frames.files, frames.keys
@@ -550,13 +562,22 @@ def _write_folder_log(folder: Path, out_path: Path, poses_path, frame_rate_hz: f
         raise FolderDataError(f"{folder}: a single frame ({files[0].name}) gives no flow pair; a log needs at "
                               f"least two frames")
     timing = frame_timing(folder, frames)
-    poses = read_poses(find_poses(folder, poses_path), files)
+    trajectory = None
+    if odometry is None:
+        poses = read_poses(find_poses(folder, poses_path), files)
+        pose_source = "poses file"
+    else:   # a first pass over the scans (points are read again below: memory stays one scan)
+        scans = (load_points(p, layout)[0] for p in tqdm(files, desc="odometry", disable=not progress))
+        poses = odometry_poses(scans, odometry_max_range_m, str(folder))
+        trajectory = trajectory_summary(poses)
+        pose_source = f"kiss-icp (max range {odometry_max_range_m:g} m)"
     attrs = {
         schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION, schema.ATTR_FRAME: "ego", schema.ATTR_UNITS: "m",
         schema.ATTR_FRAME_RATE: float(frame_rate_hz), schema.ATTR_SOURCE: f"folder:{folder.name}",
         schema.ATTR_GT_OPTIONS: f'{{"ground": "{ground}", "ground_threshold_m": {ground_threshold_m}}}',
         schema.ATTR_SOURCE_NUM_SWEEPS: len(files),
         schema.ATTR_SEGMENT_STARTS: segment_starts_attr([keys[i] for i in timing.starts]),
+        ATTR_POSE_SOURCE: pose_source,
     }
     points_total = dropped_total = frames_with_nan = 0
     with LogWriter(out_path, attrs) as w:
@@ -574,4 +595,5 @@ def _write_folder_log(folder: Path, out_path: Path, poses_path, frame_rate_hz: f
         logger.warning("%s: dropped %d points with NaN/Inf coordinates in %d of %d frames", folder, dropped_total,
                        frames_with_nan, len(files))
     return {"frames": len(files), "points": points_total, "segments": timing.num_segments,
-            "nan_points_dropped": dropped_total, "seconds": time.perf_counter() - t0, "out": str(out_path)}
+            "nan_points_dropped": dropped_total, "seconds": time.perf_counter() - t0, "out": str(out_path),
+            "odometry": trajectory}

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from deltaflow.data.odometry import kiss_icp, register
 from deltaflow.geometry import check_rigid
 
 
@@ -74,17 +75,5 @@ class FlowStream:
 
     def _odometry_pose(self, points: np.ndarray, where: str) -> np.ndarray:
         if self._odometry is None:
-            try:
-                from kiss_icp.config import load_config
-                from kiss_icp.kiss_icp import KissICP
-            except ImportError:
-                raise ValueError(f"{where}: no pose given and KISS-ICP is not installed: pip install kiss-icp "
-                                 f"(or 'deltaflow[odometry]'), or pass pose= for every scan") from None
-            config = load_config(None)   # KISS-ICP's defaults, but for the range and without deskew
-            config.data.max_range = self.odometry_max_range
-            config.mapping.voxel_size = self.odometry_max_range / 100.0   # its own rule for the voxel size
-            config.data.deskew = False   # scans without per-point times
-            self._odometry = KissICP(config)
-        finite = np.isfinite(points).all(axis=1)
-        self._odometry.register_frame(points[finite].astype(np.float64), np.zeros(0))
-        return np.asarray(self._odometry.last_pose, dtype=np.float64).copy()
+            self._odometry = kiss_icp(self.odometry_max_range, f"{where} has no pose")
+        return register(self._odometry, points)

@@ -145,9 +145,7 @@ def test_strict_load_errors_stay_one_line(tmp_path, capsys, out, fixtures_dir):
 def test_unexpected_bug_is_one_line_without_traceback(capsys, monkeypatch):
     import deltaflow.cli.info as info
 
-    monkeypatch.setattr(info, "run", lambda args: {}["boom"])
-    from deltaflow.cli.main import build_parser  # noqa: F401 - the parser reads info.run at build time
-
+    monkeypatch.setattr(info, "run", lambda args: {}["boom"])   # the parser reads info.run when main builds it
     rc, err = run(capsys, "info")
     assert rc == 3
     assert_one_line(err, "internal error: KeyError", "--debug")

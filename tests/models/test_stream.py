@@ -107,5 +107,5 @@ def test_without_poses_and_without_kiss_icp_says_how_to_install(small, monkeypat
     monkeypatch.setitem(sys.modules, "kiss_icp", None)   # as if not installed
     monkeypatch.setitem(sys.modules, "kiss_icp.config", None)
     stream = deltaflow.FlowStream(small)
-    with pytest.raises(ValueError, match="no pose given and KISS-ICP is not installed: pip install kiss-icp"):
+    with pytest.raises(ValueError, match="scan 0 has no pose: KISS-ICP is not installed: pip install kiss-icp"):
         stream.push(scans(1)[0][0])
