@@ -48,6 +48,20 @@ poses (DIR/poses.txt or DIR/poses.npy, or --poses FILE), world_SE3_ego per frame
   none   --odometry kiss-icp estimates them from the scans (LiDAR odometry; the first scan is the world
          frame; the file's pose_source attribute says so)."""
 
+ROSBAG_DESCRIPTION = """\
+A ROS 1 or ROS 2 bag -> one HDF5 log (rosbags: no ROS install; pip install rosbags).
+
+scans: sensor_msgs/PointCloud2 of any field layout (x, y, z float32 or float64, other fields ignored);
+  NaN/Inf rows are dropped and counted; one group per scan, keyed by its header stamp in nanoseconds.
+frames: points are moved from the cloud's frame into the base frame with the /tf_static extrinsic when
+  the bag has one; pose = base -> world, interpolated to each scan's stamp (linear + slerp).
+poses: exactly one of --pose-topic (nav_msgs/Odometry), --tf PARENT:CHILD, --odometry kiss-icp.
+
+examples:
+  deltaflow preprocess rosbag run.bag --list-topics
+  deltaflow preprocess rosbag run/ out/ --lidar-topic /ouster/points --pose-topic /odom
+  deltaflow preprocess rosbag run.mcap out/run.h5 --lidar-topic /points --odometry kiss-icp"""
+
 BIN_LAYOUT_HELP = (
     "layout of the records of .bin files: comma-separated column names, which must include x, y and z "
     "(other names are read and ignored; '_' marks an unused column), then optionally ':' and the float "
@@ -65,7 +79,7 @@ examples:
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("preprocess", help="raw data → one HDF5 file per log")
-    sub = p.add_subparsers(dest="source", metavar="SOURCE", help="what the raw data is: av2 or folder")
+    sub = p.add_subparsers(dest="source", metavar="SOURCE", help="what the raw data is: av2, folder or rosbag")
 
     a = sub.add_parser("av2", help="Argoverse 2 sensor logs (a folder of log folders, e.g. .../sensor/val)",
                        description="Raw Argoverse 2 sensor logs -> one HDF5 file per log with ground, GT flow "
@@ -117,6 +131,26 @@ def register(subparsers) -> None:
     f.add_argument("--debug", action="store_true", help="show tracebacks")
     f.set_defaults(func=_run_folder)
 
+    b = sub.add_parser("rosbag", help="a ROS 1 or ROS 2 bag (sensor_msgs/PointCloud2 scans), read without ROS",
+                       description=ROSBAG_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    b.add_argument("bag", type=Path, help="ROS 1 .bag file, or ROS 2 bag folder (sqlite3 or mcap)")
+    b.add_argument("out", type=Path, nargs="?", help="output .h5 file (a folder → <folder>/<bag name>.h5)")
+    b.add_argument("--list-topics", action="store_true", help="print the bag's topics, types and counts, and exit")
+    b.add_argument("--lidar-topic", default=None, help="the sensor_msgs/PointCloud2 topic of the scans")
+    b.add_argument("--pose-topic", default=None, help="poses from this nav_msgs/Odometry topic (pose of child_frame_id)")
+    b.add_argument("--tf", default=None, metavar="PARENT:CHILD", help="poses from this /tf edge, e.g. world:base_link")
+    b.add_argument("--odometry", choices=["kiss-icp"], default=None,
+                   help="poses from KISS-ICP LiDAR odometry over the scans (pip install kiss-icp)")
+    b.add_argument("--odometry-max-range", type=float, default=100.0, metavar="M",
+                   help="KISS-ICP's maximum range in metres (default 100)")
+    b.add_argument("--ground", choices=["ransac", "none"], default="ransac",
+                   help="ground points: a RANSAC plane per scan (default), or none")
+    b.add_argument("--ground-threshold", type=float, default=0.3,
+                   help="metres above the ground plane still counted as ground (default 0.3)")
+    b.add_argument("--no-progress", action="store_true", help="no progress bar")
+    b.add_argument("--debug", action="store_true", help="show tracebacks")
+    b.set_defaults(func=_run_rosbag)
+
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -156,4 +190,32 @@ def _run_folder(args: argparse.Namespace) -> int:
     gaps = f", {s['segments']} segments (split at gaps)" if s["segments"] > 1 else ""
     nan = f", {s['nan_points_dropped']:,} NaN/Inf points dropped" if s["nan_points_dropped"] else ""
     print(f"frames: {s['frames']}, points: {s['points']:,}{gaps}{nan}, time: {s['seconds']:.1f} s → {s['out']}")
+    return 0
+
+
+def _run_rosbag(args: argparse.Namespace) -> int:
+    from deltaflow.data.rosbag import list_topics, preprocess_rosbag
+
+    if args.list_topics:
+        rows = list_topics(args.bag)
+        width = max((len(t) for t, _, _ in rows), default=5)
+        for topic, msgtype, count in rows:
+            print(f"{topic:<{width}}  {msgtype:<32} {count:>8}")
+        return 0
+    if args.out is None:
+        raise ValueError("give the output .h5 (or --list-topics to see what the bag holds)")
+    if args.lidar_topic is None:
+        raise ValueError(f"{args.bag}: give --lidar-topic (--list-topics shows the PointCloud2 topics)")
+    out = args.out / f"{args.bag.resolve().stem}.h5" if args.out.is_dir() else args.out
+    s = preprocess_rosbag(args.bag, out, args.lidar_topic, args.pose_topic, args.tf, args.odometry,
+                          args.odometry_max_range, args.ground, args.ground_threshold, progress=not args.no_progress)
+    for note in s["notes"]:
+        print(f"note: {note}")
+    if s.get("odometry"):
+        from deltaflow.data.odometry import describe_summary
+
+        print(describe_summary(s["odometry"]))
+    gaps = f", {s['segments']} segments (split at gaps)" if s["segments"] > 1 else ""
+    nan = f", {s['nan_points_dropped']:,} NaN/Inf points dropped" if s["nan_points_dropped"] else ""
+    print(f"scans: {s['scans']}, points: {s['points']:,}{gaps}{nan}, time: {s['seconds']:.1f} s → {s['out']}")
     return 0

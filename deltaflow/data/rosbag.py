@@ -1,0 +1,261 @@
+"""ROS 1 and ROS 2 bags → one HDF5 log, without a ROS install (``rosbags``, ``pip install rosbags``).
+
+* Scans: ``sensor_msgs/PointCloud2`` of any field layout (x, y, z as float32 or float64 at any offset,
+  other fields ignored), little- or big-endian; NaN/Inf rows (``is_dense`` false) are dropped and
+  counted. One group per scan, keyed by its header stamp in nanoseconds.
+* Frames: points are moved from the cloud's ``frame_id`` into the base frame with the sensor→base
+  extrinsic from ``/tf_static`` when it has one (else the cloud frame is the base frame, and the
+  summary says so); ``pose`` is base→world.
+* Poses: ``nav_msgs/Odometry`` (``--pose-topic``), a ``/tf`` edge (``--tf world:base_link``), or KISS-ICP
+  odometry over the scans (``--odometry kiss-icp``); poses are interpolated to each scan's stamp
+  (translation linearly, rotation by slerp); a scan outside the poses' time span is an error.
+* Checks as for every reader (deltaflow/data/checks.py): strictly increasing stamps, gaps split the log
+  into segments, implausible coordinates are errors; a bag that fails leaves no output.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from deltaflow.atomic_write import discard
+from deltaflow.data import schema
+from deltaflow.data.checks import check_coordinates, sweep_timing
+from deltaflow.data.ground_fit import ground_mask_ransac
+from deltaflow.data.h5io import LogWriter, segment_starts_attr
+from deltaflow.geometry import quat_to_rotation, relative_pose, se3_from_rt
+
+logger = logging.getLogger(__name__)
+
+POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
+ODOMETRY = "nav_msgs/msg/Odometry"
+TF = "tf2_msgs/msg/TFMessage"
+# PointField datatypes → numpy (sensor_msgs/PointField constants 1..8)
+_FIELD_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+
+
+class BagDataError(ValueError):
+    """A bag that cannot give a log; the message names the bag, the topic, the scan and the field."""
+
+
+def _reader(bag: Path):
+    try:
+        from rosbags.highlevel import AnyReader
+    except ImportError:
+        raise BagDataError(f"{bag}: reading bags needs rosbags: pip install rosbags (or 'deltaflow[rosbag]')") from None
+    if not bag.exists():
+        raise FileNotFoundError(f"{bag}: no such bag (a ROS 1 .bag file, or a ROS 2 bag folder / .mcap)")
+    from rosbags.typesys import Stores, get_typestore
+
+    return AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+
+
+def list_topics(bag: str | Path) -> list[tuple[str, str, int]]:
+    """(topic, message type, messages) of every topic of the bag."""
+    bag = Path(bag)
+    try:
+        with _reader(bag) as r:
+            return sorted((c.topic, c.msgtype, c.msgcount) for c in r.connections)
+    except (OSError, ValueError) as err:
+        if isinstance(err, (BagDataError, FileNotFoundError)):
+            raise
+        raise BagDataError(f"{bag}: not a readable ROS bag ({err})") from None
+
+
+def cloud_xyz(msg, where: str) -> tuple[np.ndarray, int]:
+    """(finite x, y, z float32 of a PointCloud2, rows dropped for NaN/Inf)."""
+    fields = {f.name: f for f in msg.fields}
+    missing = [n for n in "xyz" if n not in fields]
+    if missing:
+        raise BagDataError(f"{where}: PointCloud2 has no field {', '.join(missing)} (fields: {', '.join(fields)})")
+    order = ">" if msg.is_bigendian else "<"
+    n = int(msg.width) * int(msg.height)
+    step = int(msg.point_step)
+    data = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, np.ndarray) else msg.data.tobytes(), np.uint8)
+    if msg.height > 1 and int(msg.row_step) != msg.width * step:   # padded rows: keep each row's points
+        data = data.reshape(int(msg.height), int(msg.row_step))[:, :msg.width * step].reshape(-1)
+    if data.size < n * step:
+        raise BagDataError(f"{where}: data holds {data.size} bytes, {n} points × point_step {step} need {n * step}")
+    cols = []
+    for name in "xyz":
+        f = fields[name]
+        if f.datatype not in (7, 8):
+            raise BagDataError(f"{where}: field {name} has datatype {f.datatype}; x, y, z must be float32 (7) or float64 (8)")
+        dt = np.dtype(order + _FIELD_DTYPES[f.datatype])
+        cols.append(np.ndarray((n,), dtype=dt, buffer=data, offset=int(f.offset), strides=(step,)).astype(np.float64))
+    xyz = np.stack(cols, axis=1)
+    finite = np.isfinite(xyz).all(axis=1)
+    xyz = xyz[finite]
+    check_coordinates(xyz, where, error=BagDataError)
+    return xyz, int((~finite).sum())
+
+
+def _stamp_ns(header) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def _transform(tf) -> np.ndarray:
+    t, q = tf.translation, tf.rotation
+    return se3_from_rt(quat_to_rotation(q.w, q.x, q.y, q.z), [t.x, t.y, t.z])
+
+
+def _pose_of(pose) -> np.ndarray:
+    p, q = pose.position, pose.orientation
+    return se3_from_rt(quat_to_rotation(q.w, q.x, q.y, q.z), [p.x, p.y, p.z])
+
+
+@dataclass
+class PoseTrack:
+    stamps: np.ndarray   # (K,) int64 ns, increasing
+    poses: np.ndarray    # (K, 4, 4)
+
+    def at(self, stamp: int, where: str) -> np.ndarray:
+        """The pose at ``stamp``: translation interpolated linearly, rotation by slerp."""
+        from scipy.spatial.transform import Rotation, Slerp
+
+        s = self.stamps
+        if stamp < s[0] or stamp > s[-1]:
+            raise BagDataError(f"{where}: stamp {stamp} is outside the poses' time span ({s[0]} … {s[-1]}): no pose "
+                               f"to interpolate")
+        j = int(np.searchsorted(s, stamp))
+        if s[j] == stamp:
+            return self.poses[j].copy()
+        a, b = j - 1, j
+        w = (stamp - s[a]) / (s[b] - s[a])
+        rot = Slerp([0.0, 1.0], Rotation.from_matrix(self.poses[[a, b], :3, :3]))([w]).as_matrix()[0]
+        return se3_from_rt(rot, (1 - w) * self.poses[a, :3, 3] + w * self.poses[b, :3, 3])
+
+
+def _track(stamps, poses, where: str) -> PoseTrack:
+    if not stamps:
+        raise BagDataError(f"{where}: no poses")
+    order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
+    s = np.asarray(stamps, dtype=np.int64)[order]
+    p = np.stack(poses)[order]
+    keep = np.concatenate([[True], np.diff(s) > 0])   # one pose per stamp (the first)
+    return PoseTrack(s[keep], p[keep])
+
+
+def read_bag(bag: str | Path, lidar_topic: str, pose_topic: str | None = None, tf_edge: str | None = None,
+             base_frame: str | None = None):
+    """(scans: list of (stamp ns, base-frame xyz, NaN rows dropped), PoseTrack or None, notes)."""
+    bag = Path(bag)
+    notes: list[str] = []
+    with _reader(bag) as r:
+        topics = {c.topic: c.msgtype for c in r.connections}
+        if lidar_topic not in topics:
+            clouds = [t for t, m in topics.items() if m == POINTCLOUD2]
+            raise BagDataError(f"{bag}: no topic {lidar_topic!r}; PointCloud2 topics: {', '.join(clouds) or 'none'} "
+                               f"(--list-topics shows all)")
+        if topics[lidar_topic] != POINTCLOUD2:
+            raise BagDataError(f"{bag}: topic {lidar_topic} is {topics[lidar_topic]}, not {POINTCLOUD2}")
+        if pose_topic is not None and topics.get(pose_topic) != ODOMETRY:
+            raise BagDataError(f"{bag}: pose topic {pose_topic!r} is {topics.get(pose_topic, 'missing')}, not {ODOMETRY}")
+        world = child = None
+        if tf_edge is not None:
+            if tf_edge.count(":") != 1:
+                raise BagDataError(f"--tf {tf_edge!r}: give PARENT:CHILD, e.g. world:base_link")
+            world, child = tf_edge.split(":")
+            if "/tf" not in topics:
+                raise BagDataError(f"{bag}: --tf {tf_edge} needs a /tf topic, and the bag has none")
+        statics: dict[tuple[str, str], np.ndarray] = {}
+        stamps, track_poses, scans = [], [], []
+        cloud_frame = None
+        wanted = [c for c in r.connections if c.topic in {lidar_topic, pose_topic, "/tf", "/tf_static"}]
+        for conn, _, raw in r.messages(connections=wanted):
+            msg = r.deserialize(raw, conn.msgtype)
+            if conn.topic == "/tf_static":
+                for t in msg.transforms:
+                    statics[t.header.frame_id, t.child_frame_id] = _transform(t.transform)
+            elif conn.topic == pose_topic:
+                stamps.append(_stamp_ns(msg.header))
+                track_poses.append(_pose_of(msg.pose.pose))
+                base_frame = base_frame or msg.child_frame_id
+            elif conn.topic == "/tf" and tf_edge is not None:
+                for t in msg.transforms:
+                    if t.header.frame_id == world and t.child_frame_id == child:
+                        stamps.append(_stamp_ns(t.header))
+                        track_poses.append(_transform(t.transform))
+            elif conn.topic == lidar_topic:
+                stamp = _stamp_ns(msg.header)
+                xyz, dropped = cloud_xyz(msg, f"{bag} {lidar_topic} scan {stamp}")
+                cloud_frame = msg.header.frame_id
+                scans.append((stamp, xyz, dropped))
+    if not scans:
+        raise BagDataError(f"{bag}: topic {lidar_topic} has no messages")
+    base_frame = base_frame or child
+    extrinsic = statics.get((base_frame, cloud_frame)) if base_frame else None
+    if extrinsic is not None:
+        scans = [(s, xyz @ extrinsic[:3, :3].T + extrinsic[:3, 3], d) for s, xyz, d in scans]
+        notes.append(f"points moved from {cloud_frame} to {base_frame} with /tf_static")
+    else:
+        notes.append(f"no /tf_static {base_frame or '?'} → {cloud_frame}: the cloud frame {cloud_frame!r} is the base frame")
+    track = None
+    if pose_topic is not None or tf_edge is not None:
+        source = pose_topic or f"/tf {tf_edge}"
+        track = _track(stamps, track_poses, f"{bag} {source}")
+        notes.append(f"poses from {source} ({len(track.stamps)} poses), interpolated to the scan stamps")
+    return scans, track, notes
+
+
+def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, pose_topic: str | None = None,
+                      tf_edge: str | None = None, odometry: str | None = None, odometry_max_range_m: float = 100.0,
+                      ground: str = "ransac", ground_threshold_m: float = 0.3, progress: bool = True,
+                      seed: int = 0) -> dict:
+    """Write one HDF5 log of the bag's scans; returns a summary. Exactly one pose source is needed."""
+    bag, out_path = Path(bag), Path(out_path)
+    sources = [s for s in (pose_topic, tf_edge, odometry) if s is not None]
+    if len(sources) != 1:
+        raise BagDataError(f"{bag}: give exactly one pose source: --pose-topic TOPIC (nav_msgs/Odometry), "
+                           f"--tf PARENT:CHILD or --odometry kiss-icp" + (f" (got {', '.join(sources)})" if sources else ""))
+    if odometry not in (None, "kiss-icp"):
+        raise BagDataError(f"odometry must be 'kiss-icp', got {odometry!r}")
+    if ground not in ("ransac", "none"):
+        raise BagDataError(f"ground must be 'ransac' or 'none', got {ground!r}")
+    t0 = time.perf_counter()
+    try:
+        scans, track, notes = read_bag(bag, lidar_topic, pose_topic, tf_edge)
+        stamps = [s for s, _, _ in scans]
+        timing = sweep_timing(stamps, lambda i: str(stamps[i]), lambda dt: f"{dt / 1e6:.1f} ms",
+                              f"{bag} {lidar_topic}", BagDataError)
+        trajectory = None
+        if odometry is not None:
+            from deltaflow.data.odometry import odometry_poses, trajectory_summary
+
+            poses = odometry_poses((xyz for _, xyz, _ in scans), odometry_max_range_m, str(bag))
+            trajectory = trajectory_summary(poses)
+            notes.append(f"poses from KISS-ICP (max range {odometry_max_range_m:g} m)")
+        else:
+            poses = np.stack([track.at(s, f"{bag} {lidar_topic} scan {s}") for s in stamps])
+        attrs = {
+            schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION, schema.ATTR_FRAME: "ego", schema.ATTR_UNITS: "m",
+            schema.ATTR_FRAME_RATE: float(1e9 / timing.nominal_interval) if timing.nominal_interval else 10.0,
+            schema.ATTR_SOURCE: f"rosbag:{bag.name}:{lidar_topic}",
+            schema.ATTR_GT_OPTIONS: f'{{"ground": "{ground}", "ground_threshold_m": {ground_threshold_m}}}',
+            schema.ATTR_SOURCE_NUM_SWEEPS: len(scans),
+            schema.ATTR_SEGMENT_STARTS: segment_starts_attr([stamps[i] for i in timing.starts]),
+            "pose_source": notes[-1],
+        }
+        points = dropped = 0
+        with LogWriter(out_path, attrs) as w:
+            for i, (stamp, xyz, nan_rows) in enumerate(tqdm(scans, desc="scans", disable=not progress)):
+                pts = xyz.astype(np.float32)
+                gm = (ground_mask_ransac(pts, ground_threshold_m, seed=seed + i) if ground == "ransac" and len(pts) >= 3
+                      else np.zeros(len(pts), bool))
+                arrays = {schema.LIDAR: pts, schema.GROUND_MASK: gm, schema.POSE: poses[i]}
+                if timing.has_successor(i):
+                    arrays[schema.EGO_MOTION] = relative_pose(poses[i + 1], poses[i])
+                w.add_frame(stamp, arrays)
+                points += len(pts)
+                dropped += nan_rows
+    except Exception:
+        discard(out_path)   # an earlier result is no longer what the bag gives
+        raise
+    if dropped:
+        logger.warning("%s: dropped %d NaN/Inf points of %s", bag, dropped, lidar_topic)
+    return {"scans": len(scans), "points": points, "segments": timing.num_segments, "nan_points_dropped": dropped,
+            "notes": notes, "odometry": trajectory, "seconds": time.perf_counter() - t0, "out": str(out_path)}

@@ -1,0 +1,126 @@
+"""``deltaflow preprocess rosbag``: ROS 2 bags written with rosbags' writer, read without ROS."""
+import h5py
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags", reason="rosbags not installed (rosbag extra)")
+
+from deltaflow.cli.main import main  # noqa: E402
+from deltaflow.data import schema  # noqa: E402
+from tests.data.bags import MOUNT, write_bag  # noqa: E402
+
+
+def read_log(path):
+    with h5py.File(path, "r") as h5:
+        keys = sorted(h5.keys(), key=int)
+        return keys, {k: {n: h5[k][n][()] for n in h5[k]} for k in keys}, dict(h5.attrs)
+
+
+@pytest.mark.parametrize("float64, extra", [(False, True), (True, False)])
+def test_odometry_topic_interpolated_and_points_in_the_base_frame(tmp_path, capsys, float64, extra):
+    bag = tmp_path / "run"
+    world, truth = write_bag(bag, float64=float64, extra_field=extra)
+    out = tmp_path / "log.h5"
+    rc = main(["preprocess", "rosbag", str(bag), str(out), "--lidar-topic", "/points", "--pose-topic", "/odom",
+               "--no-progress"])
+    assert rc == 0, capsys.readouterr().err
+    keys, frames, attrs = read_log(out)
+    assert [int(k) for k in keys] == sorted(truth)                      # keyed by header stamp (ns)
+    for k in keys:
+        pose = frames[k][schema.POSE]
+        assert np.allclose(pose, truth[int(k)], atol=1e-9)               # interpolated to the scan stamp
+        # base-frame points mapped by the base pose land back on the world room (within the noise)
+        back = frames[k][schema.LIDAR].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
+        assert np.abs(np.sort(back[:, 2]) - np.sort(world[:, 2])).max() < 0.02
+    assert "interpolated" in attrs["pose_source"]
+    assert "/tf_static" in capsys.readouterr().out
+
+
+def test_tf_edge_gives_the_same_poses(tmp_path, capsys):
+    bag = tmp_path / "run"
+    _, truth = write_bag(bag, odometry=False)
+    out = tmp_path / "log.h5"
+    assert main(["preprocess", "rosbag", str(bag), str(out), "--lidar-topic", "/points", "--tf", "world:base_link",
+                 "--no-progress"]) == 0
+    keys, frames, _ = read_log(out)
+    assert all(np.allclose(frames[k][schema.POSE], truth[int(k)], atol=1e-9) for k in keys)
+
+
+def test_list_topics(tmp_path, capsys):
+    bag = tmp_path / "run"
+    write_bag(bag)
+    assert main(["preprocess", "rosbag", str(bag), "--list-topics"]) == 0
+    out = capsys.readouterr().out
+    assert "/points" in out and "sensor_msgs/msg/PointCloud2" in out and "/odom" in out and "nav_msgs/msg/Odometry" in out
+
+
+def test_nan_rows_dropped_and_a_dropped_scan_splits_the_log(tmp_path, capsys):
+    bag = tmp_path / "run"
+    write_bag(bag, scans=7, nan_rows=10, drop=(4,))
+    out = tmp_path / "log.h5"
+    assert main(["preprocess", "rosbag", str(bag), str(out), "--lidar-topic", "/points", "--pose-topic", "/odom",
+                 "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "2 segments" in text and "NaN/Inf points dropped" in text
+    keys, frames, attrs = read_log(out)
+    assert len(keys) == 6 and len(attrs[schema.ATTR_SEGMENT_STARTS]) == 2
+    assert schema.EGO_MOTION not in frames[keys[3]]                    # no ego motion across the gap
+
+
+def test_kiss_icp_odometry(tmp_path, capsys):
+    pytest.importorskip("kiss_icp")
+    bag = tmp_path / "run"
+    write_bag(bag, odometry=False, tf=False)
+    out = tmp_path / "log.h5"
+    rc = main(["preprocess", "rosbag", str(bag), str(out), "--lidar-topic", "/points", "--odometry", "kiss-icp",
+               "--odometry-max-range", "30", "--no-progress"])
+    assert rc == 0 and "odometry (KISS-ICP)" in capsys.readouterr().out
+    keys, frames, _ = read_log(out)
+    steps = np.diff(np.stack([frames[k][schema.POSE][:3, 3] for k in keys]), axis=0)
+    assert np.abs(steps - [0.3, 0, 0]).max() < 0.03
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--lidar-topic", "/lidar", "--pose-topic", "/odom"], ["no topic '/lidar'", "PointCloud2 topics: /points"]),
+    (["--lidar-topic", "/odom", "--pose-topic", "/odom"], ["/odom is nav_msgs/msg/Odometry, not sensor_msgs/msg/PointCloud2"]),
+    (["--lidar-topic", "/points"], ["exactly one pose source"]),
+    (["--lidar-topic", "/points", "--pose-topic", "/odom", "--tf", "world:base_link"], ["exactly one pose source"]),
+    (["--lidar-topic", "/points", "--pose-topic", "/points"], ["pose topic '/points' is sensor_msgs/msg/PointCloud2"]),
+    (["--lidar-topic", "/points", "--tf", "world"], ["give PARENT:CHILD"]),
+])
+def test_slips_are_one_line(tmp_path, capsys, args, words):
+    bag = tmp_path / "run"
+    write_bag(bag)
+    out = tmp_path / "log.h5"
+    rc = main(["preprocess", "rosbag", str(bag), str(out), *args, "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert all(w in err for w in words), err
+    assert not out.exists()
+
+
+def test_missing_bag_and_poses_not_covering_the_scans(tmp_path, capsys):
+    rc = main(["preprocess", "rosbag", str(tmp_path / "nope"), str(tmp_path / "x.h5"), "--lidar-topic", "/points",
+               "--pose-topic", "/odom"])
+    assert rc == 1 and "no such bag" in capsys.readouterr().err
+    bag = tmp_path / "run"
+    write_bag(bag, tf=False)
+    # /tf edge that the bag does not have: no poses at all
+    rc = main(["preprocess", "rosbag", str(bag), str(tmp_path / "x.h5"), "--lidar-topic", "/points",
+               "--tf", "world:base_link", "--no-progress"])
+    assert rc == 1 and "needs a /tf topic" in capsys.readouterr().err
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_extrinsic_applied(tmp_path):
+    from deltaflow.data.rosbag import read_bag
+
+    bag = tmp_path / "run"
+    write_bag(bag, scans=2)
+    with_static, _, notes = read_bag(bag, "/points", pose_topic="/odom")
+    bag2 = tmp_path / "run2"
+    write_bag(bag2, scans=2, tf_static=False)
+    without, _, notes2 = read_bag(bag2, "/points", pose_topic="/odom")
+    moved = without[0][1] @ MOUNT[:3, :3].T + MOUNT[:3, 3]
+    assert np.allclose(with_static[0][1], moved, atol=1e-6)
+    assert "with /tf_static" in notes[0] and "is the base frame" in notes2[0]
