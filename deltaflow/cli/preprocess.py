@@ -29,8 +29,8 @@ point files (one per frame, points in that frame's sensor/ego frame, metres):
          intensity as float32 = 16 bytes per point); the file size must be a whole number of records
          and the records must look like the layout (a 5-column file is not read as 4 columns); the
          error says which layout the bytes look like instead
-  .ply   ascii or binary_little/big_endian, vertex properties x, y, z (others ignored)
-  .pcd   DATA ascii or binary (not binary_compressed), fields x, y, z (others ignored)
+  .ply   ascii or binary_little/big_endian (plyfile), vertex properties x, y, z (others ignored)
+  .pcd   every PCL encoding: DATA ascii, binary or binary_compressed (pypcd4), fields x, y, z (others ignored)
   Rows with NaN/Inf (no-return points) are dropped and counted; a frame with more than 90 % of them
   is an error.
 

@@ -16,8 +16,8 @@ Folder layout::
 * ``.npy``: (N, ≥3) array, the first 3 columns are x, y, z, or a structured array with fields x, y, z.
   ``.bin``: raw little-endian records of one float type, laid out as ``bin_layout`` says
   (:class:`BinLayout`; default KITTI ``x,y,z,intensity:float32``); the file size must be a whole
-  number of records. ``.ply``: ascii or binary, vertex x, y, z. ``.pcd``: ascii or binary (not
-  binary_compressed), fields x, y, z.
+  number of records. ``.ply`` (plyfile): ascii or binary, vertex x, y, z. ``.pcd`` (pypcd4): every PCL
+  encoding (ascii, binary, binary_compressed), fields x, y, z.
 * Points are checked: rows with NaN/Inf are dropped (no-return points of organised clouds) and counted
   in the summary, but a frame with more than 90 % of them is an error; coordinates beyond 5 km or all
   zero are an error. For ``.bin`` files the error says which layout the bytes look like instead, and a
@@ -309,93 +309,40 @@ def _check_bin_records(path: Path, layout: BinLayout) -> None:
                           f"looks like {suggestion.describe_guess()}: pass --bin-layout {suggestion}")
 
 
-_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
-
-
 def _read_ply(path: Path) -> np.ndarray:
-    data = path.read_bytes()
-    end = data.find(b"end_header")
-    if not data.startswith(b"ply") or end < 0:
-        raise FolderDataError(f"{path}: not a PLY file (no 'ply' magic or 'end_header')")
-    header = data[:end].decode("ascii", "replace").splitlines()
-    body = data[data.index(b"\n", end) + 1:]
-    fmt, count, props, in_vertex, seen_vertex = None, 0, [], False, False
-    for line in header:
-        tok = line.split()
-        if not tok:
-            continue
-        if tok[0] == "format":
-            fmt = tok[1]
-        elif tok[0] == "element":
-            in_vertex = tok[1] == "vertex"
-            if in_vertex:
-                count, seen_vertex = int(tok[2]), True
-            elif not seen_vertex:
-                raise FolderDataError(f"{path}: PLY elements before 'vertex' are not supported")
-        elif tok[0] == "property" and in_vertex:
-            if tok[1] == "list":
-                raise FolderDataError(f"{path}: list properties in the vertex element are not supported")
-            props.append((tok[2], _PLY_TYPES[tok[1]]))
-    names = [n for n, _ in props]
+    """x, y, z of the vertex element of a PLY file (ascii or binary, any property types) via plyfile."""
+    from plyfile import PlyData, PlyHeaderParseError
+
+    try:
+        ply = PlyData.read(str(path))
+    except PlyHeaderParseError as err:
+        raise FolderDataError(f"{path}: not a PLY file ({_one_line(err)})") from None
+    except (ValueError, EOFError, IndexError) as err:   # a body shorter than its header says
+        raise FolderDataError(f"{path}: truncated or malformed PLY ({_one_line(err)})") from None
+    if "vertex" not in ply:
+        raise FolderDataError(f"{path}: PLY has no vertex element (has {[e.name for e in ply.elements]})")
+    vertex = ply["vertex"].data
+    names = list(vertex.dtype.names or ())
     if not {"x", "y", "z"} <= set(names):
         raise FolderDataError(f"{path}: PLY vertex element lacks x, y or z (has {names})")
-    if fmt == "ascii":
-        table = np.loadtxt(body.decode().splitlines()[:count], ndmin=2)
-        return table[:, [names.index(c) for c in "xyz"]]
-    order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(fmt)
-    if order is None:
-        raise FolderDataError(f"{path}: unknown PLY format {fmt!r}")
-    dtype = np.dtype([(n, order + t) for n, t in props])
-    if len(body) < count * dtype.itemsize:
-        raise FolderDataError(f"{path}: truncated PLY ({len(body)} bytes for {count} vertices)")
-    rec = np.frombuffer(body, dtype=dtype, count=count)
-    return np.stack([rec[c] for c in "xyz"], axis=1)
+    return np.stack([np.asarray(vertex[c], dtype=np.float64) for c in "xyz"], axis=1)
 
 
 def _read_pcd(path: Path) -> np.ndarray:
-    data = path.read_bytes()
-    header, pos = {}, 0
-    while True:
-        nl = data.find(b"\n", pos)
-        if nl < 0:
-            raise FolderDataError(f"{path}: not a PCD file (no DATA line ends its header)")
-        line = data[pos:nl].decode("ascii", "replace").strip()
-        pos = nl + 1
-        if not line or line.startswith("#"):
-            continue
-        key, *vals = line.split()
-        header[key.upper()] = vals
-        if key.upper() == "DATA":
-            break
-    missing = [k for k in ("FIELDS", "SIZE", "TYPE") if k not in header]
-    if missing:
-        raise FolderDataError(f"{path}: PCD header lacks {', '.join(missing)}")
-    fields = header["FIELDS"]
-    sizes = [int(s) for s in header["SIZE"]]
-    types = header["TYPE"]
-    counts = [int(c) for c in header.get("COUNT", ["1"] * len(fields))]
-    n = int(header["POINTS"][0]) if "POINTS" in header else int(header["WIDTH"][0]) * int(header["HEIGHT"][0])
+    """x, y, z of a PCD file in every PCL encoding (ascii, binary, binary_compressed) via pypcd4."""
+    head = path.read_bytes()[:4096]
+    if b"DATA" not in head or b"FIELDS" not in head:
+        raise FolderDataError(f"{path}: not a PCD file (no FIELDS or DATA line in its header)")
+    from pypcd4 import PointCloud
+
+    try:
+        cloud = PointCloud.from_path(path)
+    except Exception as err:  # noqa: BLE001 - pypcd4 raises various types for broken headers and bodies
+        raise FolderDataError(f"{path}: not a readable PCD file ({type(err).__name__}: {_one_line(err)})") from None
+    fields = list(cloud.fields)
     if not {"x", "y", "z"} <= set(fields):
         raise FolderDataError(f"{path}: PCD lacks field x, y or z (has {fields})")
-    mode = header["DATA"][0]
-    if mode == "ascii":
-        table = np.loadtxt(data[pos:].decode().splitlines()[:n], ndmin=2)
-        col, cols = 0, {}
-        for f, c in zip(fields, counts):
-            cols[f] = col
-            col += c
-        return table[:, [cols[c] for c in "xyz"]]
-    if mode != "binary":
-        raise FolderDataError(f"{path}: PCD DATA {mode} is not supported (use ascii or binary)")
-    kind = {"F": "f", "I": "i", "U": "u"}
-    dtype = np.dtype([(f, f"<{kind[t]}{s}", (c,)) if c > 1 else (f, f"<{kind[t]}{s}")
-                      for f, s, t, c in zip(fields, sizes, types, counts)])
-    if len(data) - pos < n * dtype.itemsize:
-        raise FolderDataError(f"{path}: truncated PCD ({len(data) - pos} bytes for {n} points)")
-    rec = np.frombuffer(data, dtype=dtype, count=n, offset=pos)
-    return np.stack([rec[c] for c in "xyz"], axis=1)
+    return np.asarray(cloud.numpy(("x", "y", "z")), dtype=np.float64)
 
 
 # --- frames and poses ---------------------------------------------------------------------------

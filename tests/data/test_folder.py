@@ -105,3 +105,26 @@ def test_preprocess_folder_end_to_end(tmp_path):
     with pytest.raises(FolderDataError, match="no poses.txt or poses.npy"):
         (tmp_path / "poses.npy").unlink()
         preprocess_folder(tmp_path, tmp_path / "x.h5", progress=False)
+
+
+def test_pcd_in_every_pcl_encoding_and_ply_written_by_their_libraries(tmp_path):
+    """Files written by pypcd4 (ascii, binary, binary_compressed) and plyfile read back exactly."""
+    from plyfile import PlyData, PlyElement
+    from pypcd4 import Encoding, PointCloud
+
+    from deltaflow.data.folder import read_points
+
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(-30, 30, (500, 3)).astype(np.float32)
+    cols = np.c_[xyz, rng.uniform(0, 1, 500).astype(np.float32)]
+    for enc in (Encoding.ASCII, Encoding.BINARY, Encoding.BINARY_COMPRESSED):
+        path = tmp_path / f"{enc.value}.pcd"
+        PointCloud.from_points(cols, ("x", "y", "z", "intensity"), (np.float32,) * 4).save(path, encoding=enc)
+        got = read_points(path)
+        assert np.allclose(got, xyz, atol=1e-5 if enc == Encoding.ASCII else 0), enc
+    vertex = np.array([tuple(r) + (7,) for r in xyz],
+                      dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("ring", "u2")])
+    for text in (False, True):
+        path = tmp_path / f"p{int(text)}.ply"
+        PlyData([PlyElement.describe(vertex, "vertex")], text=text).write(str(path))
+        assert np.allclose(read_points(path), xyz, atol=1e-5 if text else 0)
