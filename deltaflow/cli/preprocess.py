@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from deltaflow.data.ground_fit import GROUND_METHODS
+
 CHECKS_HELP = """\
 checks (every error is one line naming the file, the frame and the field; a log that fails leaves no
 output file):
@@ -120,8 +122,9 @@ def register(subparsers) -> None:
     f.add_argument("--odometry-max-range", type=float, default=100.0, metavar="M",
                    help="KISS-ICP's maximum range in metres (default 100; its voxel size is range / 100)")
     f.add_argument("--frame-rate", type=float, default=10.0, help="frame rate in Hz (default 10)")
-    f.add_argument("--ground", choices=["ransac", "none"], default="ransac",
-                   help="ground points: a RANSAC plane per frame (default), or none")
+    f.add_argument("--ground", choices=GROUND_METHODS, default="auto",
+                   help="ground points: linefit (line fits per angular segment, the reference's choice), a RANSAC "
+                        "plane per frame, or none; auto (default) = linefit when installed, else ransac")
     f.add_argument("--ground-threshold", type=float, default=0.3,
                    help="metres above the ground plane still counted as ground (default 0.3)")
     f.add_argument("--bin-layout", default=None, metavar="COLUMNS[:DTYPE]", help=BIN_LAYOUT_HELP)
@@ -143,8 +146,9 @@ def register(subparsers) -> None:
                    help="poses from KISS-ICP LiDAR odometry over the scans (pip install kiss-icp)")
     b.add_argument("--odometry-max-range", type=float, default=100.0, metavar="M",
                    help="KISS-ICP's maximum range in metres (default 100)")
-    b.add_argument("--ground", choices=["ransac", "none"], default="ransac",
-                   help="ground points: a RANSAC plane per scan (default), or none")
+    b.add_argument("--ground", choices=GROUND_METHODS, default="auto",
+                   help="ground points: linefit, a RANSAC plane per scan, or none; auto (default) = linefit when "
+                        "installed, else ransac")
     b.add_argument("--ground-threshold", type=float, default=0.3,
                    help="metres above the ground plane still counted as ground (default 0.3)")
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -189,7 +193,8 @@ def _run_folder(args: argparse.Namespace) -> int:
         print(describe_summary(s["odometry"]))
     gaps = f", {s['segments']} segments (split at gaps)" if s["segments"] > 1 else ""
     nan = f", {s['nan_points_dropped']:,} NaN/Inf points dropped" if s["nan_points_dropped"] else ""
-    print(f"frames: {s['frames']}, points: {s['points']:,}{gaps}{nan}, time: {s['seconds']:.1f} s → {s['out']}")
+    print(f"frames: {s['frames']}, points: {s['points']:,}{gaps}{nan}, ground: {s['ground']}, "
+          f"time: {s['seconds']:.1f} s → {s['out']}")
     return 0
 
 
@@ -217,5 +222,6 @@ def _run_rosbag(args: argparse.Namespace) -> int:
         print(describe_summary(s["odometry"]))
     gaps = f", {s['segments']} segments (split at gaps)" if s["segments"] > 1 else ""
     nan = f", {s['nan_points_dropped']:,} NaN/Inf points dropped" if s["nan_points_dropped"] else ""
-    print(f"scans: {s['scans']}, points: {s['points']:,}{gaps}{nan}, time: {s['seconds']:.1f} s → {s['out']}")
+    print(f"scans: {s['scans']}, points: {s['points']:,}{gaps}{nan}, ground: {s['ground']}, "
+          f"time: {s['seconds']:.1f} s → {s['out']}")
     return 0

@@ -28,7 +28,8 @@ Folder layout::
   order with 12 (3×4, KITTI) or 16 (4×4) row-major numbers, optionally preceded by the frame stem
   (then lines are matched by stem; identical repeated lines are merged, different ones are an error).
   Lines starting with # are comments. Each must be rigid.
-* Ground: RANSAC plane per frame (:mod:`deltaflow.data.ground_fit`), or none.
+* Ground: linefit when installed, else a RANSAC plane per frame, or none (:mod:`deltaflow.data.ground_fit`);
+  the method used is recorded in the file's ``gt_options``.
 * Errors are :class:`FolderDataError` (a ValueError), one line naming the file and the frame; a
   failed run leaves no output file (an earlier one at ``out_path`` is removed).
 """
@@ -45,7 +46,7 @@ from tqdm import tqdm
 
 from deltaflow.data import schema
 from deltaflow.data.checks import MAX_ABS_COORD_M, SweepTiming, check_coordinates, sweep_timing
-from deltaflow.data.ground_fit import ground_mask_ransac
+from deltaflow.data.ground_fit import describe_ground, ground_mask, resolve_ground_method
 from deltaflow.data.odometry import odometry_poses, trajectory_summary
 from deltaflow.data.h5io import LogWriter, segment_starts_attr
 from deltaflow.geometry import check_rigid, relative_pose
@@ -469,7 +470,7 @@ def find_poses(folder: Path, poses_path: str | Path | None) -> Path:
 
 
 def preprocess_folder(folder: str | Path, out_path: str | Path, poses_path: str | Path | None = None,
-                      frame_rate_hz: float = 10.0, ground: str = "ransac", ground_threshold_m: float = 0.3,
+                      frame_rate_hz: float = 10.0, ground: str = "auto", ground_threshold_m: float = 0.3,
                       bin_layout: BinLayout | str | int = DEFAULT_BIN_LAYOUT, progress: bool = True,
                       seed: int = 0, odometry: str | None = None, odometry_max_range_m: float = 100.0) -> dict:
     """Write ``out_path`` (one HDF5 log, deltaflow layout without flow labels); returns a summary dict
@@ -483,8 +484,7 @@ def preprocess_folder(folder: str | Path, out_path: str | Path, poses_path: str 
         raise ValueError(f"give either a poses file ({poses_path}) or --odometry {odometry}, not both")
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: not a folder")
-    if ground not in ("ransac", "none"):
-        raise ValueError(f"ground must be 'ransac' or 'none', got {ground!r}")
+    ground = resolve_ground_method(ground)
     if not frame_rate_hz > 0:
         raise ValueError(f"frame rate must be > 0 Hz, got {frame_rate_hz}")
     if not ground_threshold_m > 0:
@@ -526,11 +526,12 @@ def _write_folder_log(folder: Path, out_path: Path, poses_path, frame_rate_hz: f
         schema.ATTR_SEGMENT_STARTS: segment_starts_attr([keys[i] for i in timing.starts]),
         ATTR_POSE_SOURCE: pose_source,
     }
-    points_total = dropped_total = frames_with_nan = 0
+    points_total = dropped_total = frames_with_nan = fallbacks = 0
     with LogWriter(out_path, attrs) as w:
         for i, (path, key) in enumerate(tqdm(list(zip(files, keys)), desc="frames", disable=not progress)):
             pts, dropped = load_points(path, layout)
-            gm = ground_mask_ransac(pts, ground_threshold_m, seed=seed + i) if ground == "ransac" else np.zeros(len(pts), bool)
+            gm, used = ground_mask(pts, ground, ground_threshold_m, seed=seed + i)
+            fallbacks += used != ground
             arrays = {schema.LIDAR: pts, schema.GROUND_MASK: gm, schema.POSE: poses[i]}
             if timing.has_successor(i):  # no ego motion across a gap
                 arrays[schema.EGO_MOTION] = relative_pose(poses[i + 1], poses[i])
@@ -543,4 +544,4 @@ def _write_folder_log(folder: Path, out_path: Path, poses_path, frame_rate_hz: f
                        frames_with_nan, len(files))
     return {"frames": len(files), "points": points_total, "segments": timing.num_segments,
             "nan_points_dropped": dropped_total, "seconds": time.perf_counter() - t0, "out": str(out_path),
-            "odometry": trajectory}
+            "odometry": trajectory, "ground": describe_ground(ground, fallbacks, len(files))}

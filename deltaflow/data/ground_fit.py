@@ -1,4 +1,10 @@
-"""Ground without a map: a RANSAC plane fit per frame (robust to walls, cars and outliers).
+"""Ground without a map: linefit (the reference's choice for data without a map; ``linefit`` on PyPI) or a
+RANSAC plane fit per frame (robust to walls, cars and outliers), chosen by ``ground_mask``.
+
+linefit (Himmelsbach et al. 2010: line fits per angular segment, so slopes, kerbs and uneven roads
+stay ground) assumes the sensor at the origin 1.73 m above the ground (its Python binding's default).
+Frames in another frame (an ego frame at ground level, a sensor at another height) are shifted
+vertically for it by the height of their RANSAC plane under the origin; the mask is the same rows.
 
 Planes through 3 random points are scored by their inlier count (|distance| ≤ threshold) among the
 lower half of the points (ground is the lowest large surface), keeping only near-horizontal
@@ -52,3 +58,59 @@ def ground_mask_ransac(points: np.ndarray, threshold_m: float = 0.3, seed: int =
     plane = fit_ground_plane(points, threshold_m=threshold_m, seed=seed, **kwargs)
     signed = np.asarray(points, dtype=np.float64) @ plane[:3] + plane[3]
     return signed <= threshold_m  # within the band or below the plane
+
+
+LINEFIT_SENSOR_HEIGHT_M = 1.73   # what the linefit binding's default parameters assume
+GROUND_METHODS = ("auto", "linefit", "ransac", "none")
+
+
+def linefit_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("linefit") is not None
+
+
+def ground_mask_linefit(points: np.ndarray, threshold_m: float = 0.3, seed: int = 0) -> tuple[np.ndarray, str]:
+    """(ground mask, method used). linefit's ground points, the frame shifted so that its ground lies
+    1.73 m under the origin; where linefit finds less than half the ground the RANSAC plane finds (a
+    sparse cloud: too few points per angular segment for its line fits), the plane's mask instead."""
+    from linefit import ground_seg
+
+    p = np.asarray(points, dtype=np.float64)
+    plane = fit_ground_plane(p, threshold_m=threshold_m, seed=seed)
+    signed = p @ plane[:3] + plane[3]
+    plane_mask = signed <= threshold_m
+    shifted = p.copy()
+    shifted[:, 2] -= -plane[3] / plane[2] + LINEFIT_SENSOR_HEIGHT_M   # plane height under the origin → −1.73 m
+    mask = np.asarray(ground_seg().run(shifted), dtype=bool)
+    if mask.sum() < 0.5 * (np.abs(signed) <= threshold_m).sum():
+        return plane_mask, "ransac"
+    return mask, "linefit"
+
+
+def resolve_ground_method(method: str) -> str:
+    """``auto`` → linefit when it is installed, else the RANSAC plane."""
+    if method not in GROUND_METHODS:
+        raise ValueError(f"ground must be one of {', '.join(GROUND_METHODS)}, got {method!r}")
+    if method == "auto":
+        return "linefit" if linefit_available() else "ransac"
+    if method == "linefit" and not linefit_available():
+        raise ValueError("ground 'linefit' needs the linefit package: pip install linefit (or use --ground ransac)")
+    return method
+
+
+def ground_mask(points: np.ndarray, method: str, threshold_m: float = 0.3, seed: int = 0) -> tuple[np.ndarray, str]:
+    """(ground mask, method used) of one frame by a resolved method (linefit, ransac or none); linefit
+    falls back to the RANSAC plane on frames it cannot fit (see ``ground_mask_linefit``)."""
+    if method == "none" or len(points) < 3:
+        return np.zeros(len(points), dtype=bool), "none"
+    if method == "linefit":
+        return ground_mask_linefit(points, threshold_m, seed)
+    if method == "ransac":
+        return ground_mask_ransac(points, threshold_m, seed=seed), "ransac"
+    raise ValueError(f"ground method must be linefit, ransac or none, got {method!r}")
+
+
+def describe_ground(method: str, fallbacks: int, frames: int) -> str:
+    """The ground method of a log, with the frames where linefit fell back to the RANSAC plane."""
+    return f"{method} (RANSAC plane on {fallbacks} of {frames} frames linefit could not fit)" if fallbacks else method

@@ -25,7 +25,7 @@ from tqdm import tqdm
 from deltaflow.atomic_write import discard
 from deltaflow.data import schema
 from deltaflow.data.checks import check_coordinates, sweep_timing
-from deltaflow.data.ground_fit import ground_mask_ransac
+from deltaflow.data.ground_fit import describe_ground, ground_mask, resolve_ground_method
 from deltaflow.data.h5io import LogWriter, segment_starts_attr
 from deltaflow.geometry import quat_to_rotation, relative_pose, se3_from_rt
 
@@ -204,7 +204,7 @@ def read_bag(bag: str | Path, lidar_topic: str, pose_topic: str | None = None, t
 
 def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, pose_topic: str | None = None,
                       tf_edge: str | None = None, odometry: str | None = None, odometry_max_range_m: float = 100.0,
-                      ground: str = "ransac", ground_threshold_m: float = 0.3, progress: bool = True,
+                      ground: str = "auto", ground_threshold_m: float = 0.3, progress: bool = True,
                       seed: int = 0) -> dict:
     """Write one HDF5 log of the bag's scans; returns a summary. Exactly one pose source is needed."""
     bag, out_path = Path(bag), Path(out_path)
@@ -214,8 +214,7 @@ def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, p
                            f"--tf PARENT:CHILD or --odometry kiss-icp" + (f" (got {', '.join(sources)})" if sources else ""))
     if odometry not in (None, "kiss-icp"):
         raise BagDataError(f"odometry must be 'kiss-icp', got {odometry!r}")
-    if ground not in ("ransac", "none"):
-        raise BagDataError(f"ground must be 'ransac' or 'none', got {ground!r}")
+    ground = resolve_ground_method(ground)
     t0 = time.perf_counter()
     try:
         scans, track, notes = read_bag(bag, lidar_topic, pose_topic, tf_edge)
@@ -240,12 +239,12 @@ def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, p
             schema.ATTR_SEGMENT_STARTS: segment_starts_attr([stamps[i] for i in timing.starts]),
             "pose_source": notes[-1],
         }
-        points = dropped = 0
+        points = dropped = fallbacks = 0
         with LogWriter(out_path, attrs) as w:
             for i, (stamp, xyz, nan_rows) in enumerate(tqdm(scans, desc="scans", disable=not progress)):
                 pts = xyz.astype(np.float32)
-                gm = (ground_mask_ransac(pts, ground_threshold_m, seed=seed + i) if ground == "ransac" and len(pts) >= 3
-                      else np.zeros(len(pts), bool))
+                gm, used = ground_mask(pts, ground, ground_threshold_m, seed=seed + i)
+                fallbacks += used != ground
                 arrays = {schema.LIDAR: pts, schema.GROUND_MASK: gm, schema.POSE: poses[i]}
                 if timing.has_successor(i):
                     arrays[schema.EGO_MOTION] = relative_pose(poses[i + 1], poses[i])
@@ -258,4 +257,4 @@ def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, p
     if dropped:
         logger.warning("%s: dropped %d NaN/Inf points of %s", bag, dropped, lidar_topic)
     return {"scans": len(scans), "points": points, "segments": timing.num_segments, "nan_points_dropped": dropped,
-            "notes": notes, "odometry": trajectory, "seconds": time.perf_counter() - t0, "out": str(out_path)}
+            "notes": notes, "odometry": trajectory, "ground": describe_ground(ground, fallbacks, len(scans)), "seconds": time.perf_counter() - t0, "out": str(out_path)}

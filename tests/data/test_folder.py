@@ -128,3 +128,28 @@ def test_pcd_in_every_pcl_encoding_and_ply_written_by_their_libraries(tmp_path):
         path = tmp_path / f"p{int(text)}.ply"
         PlyData([PlyElement.describe(vertex, "vertex")], text=text).write(str(path))
         assert np.allclose(read_points(path), xyz, atol=1e-5 if text else 0)
+
+
+@pytest.mark.parametrize("height, slope", [(0.0, 0.0), (-1.73, 0.0), (0.3, 0.04), (-2.5, 0.02)])
+def test_linefit_ground_in_any_frame_height(height, slope):
+    """linefit finds sloped ground whatever the frame's height above it (ego frame at ground level or a
+    sensor frame), and keeps walls and a car above it; the RANSAC plane as the fallback does too."""
+    pytest.importorskip("linefit")
+    from deltaflow.data.ground_fit import ground_mask, resolve_ground_method
+
+    rng = np.random.default_rng(0)
+    r, a = rng.uniform(3, 40, 20000), rng.uniform(-np.pi, np.pi, 20000)
+    x, y = r * np.cos(a), r * np.sin(a)
+    ground = np.c_[x, y, height + slope * x + rng.normal(0, 0.02, 20000)]
+    wall = np.c_[rng.uniform(-20, 20, 5000), np.full(5000, 8.0), height + slope * 8 + rng.uniform(0.3, 3, 5000)]
+    car = np.c_[rng.uniform(4, 8, 3000), rng.uniform(-3, -1, 3000), height + slope * 6 + rng.uniform(0.4, 1.6, 3000)]
+    pts = np.concatenate([ground, wall, car]).astype(np.float32)
+    assert resolve_ground_method("auto") == "linefit"
+    for method in ("linefit", "ransac"):
+        gm, used = ground_mask(pts, method)
+        assert used == method and gm[:20000].mean() > 0.99 and gm[20000:].mean() < 0.03, method
+    assert not ground_mask(pts, "none")[0].any()
+    # A sparse cloud (too few points per angular segment for linefit): the RANSAC plane instead.
+    sparse = pts[::40]
+    gm, used = ground_mask(sparse, "linefit")
+    assert used == "ransac" and gm[:500].mean() > 0.99
