@@ -10,6 +10,7 @@ COMMANDS = [
     "info",
     "preprocess",
     "predict",
+    "view",
     "train",
     "eval",
     "submit",

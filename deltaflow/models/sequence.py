@@ -166,6 +166,8 @@ def predict_logs(model, data: str | Path | FrameIndex, out: str | Path, batch_si
         h5.attrs["model"] = weights.report() if weights is not None else f"{model.config.name} (random initialisation)"
         h5.attrs["ego_precision"] = str(getattr(model.config, "ego_precision", "float64"))
         h5.attrs[ATTR_SETTINGS] = settings
+        if not isinstance(data, FrameIndex):   # where the points are, for `deltaflow view`
+            h5.attrs["data"] = str(Path(data).resolve())
         for lf in index.logs:
             with h5py.File(parts / f"{lf.log_id}.h5", "r") as part:
                 group = h5.create_group(lf.log_id)
