@@ -1,5 +1,4 @@
 """``deltaflow view``: the Rerun recording read back with Rerun's own reader, and the animation."""
-import numpy as np
 import pytest
 
 from deltaflow.cli.main import main
