@@ -124,3 +124,22 @@ def test_extrinsic_applied(tmp_path):
     moved = without[0][1] @ MOUNT[:3, :3].T + MOUNT[:3, 3]
     assert np.allclose(with_static[0][1], moved, atol=1e-6)
     assert "with /tf_static" in notes[0] and "is the base frame" in notes2[0]
+
+
+def test_a_preprocessed_log_written_as_a_bag_reads_back_the_same(simulated_training_data, tmp_path):
+    """deltaflow/sim/rosbag_writer.py (the own-LiDAR benchmark's bags): a log → a ROS 2 bag with /odom →
+    preprocess rosbag gives the same stamps, points and poses."""
+    from deltaflow.data.h5io import open_log
+    from deltaflow.data.rosbag import preprocess_rosbag
+    from deltaflow.sim.rosbag_writer import LIDAR_TOPIC, ODOM_TOPIC, write_log_as_bag
+
+    log = next((simulated_training_data / "train").glob("*.h5"))
+    bag = tmp_path / "bag"
+    n = write_log_as_bag(log, bag)
+    out = tmp_path / "back.h5"
+    preprocess_rosbag(bag, out, LIDAR_TOPIC, pose_topic=ODOM_TOPIC, progress=False)
+    with open_log(log) as a, open_log(out) as b:
+        assert list(a.timestamps) == list(b.timestamps) and len(a.timestamps) == n
+        for t in a.timestamps:
+            assert np.array_equal(a.read(t, schema.LIDAR), b.read(t, schema.LIDAR))
+            assert np.allclose(a.read(t, schema.POSE), b.read(t, schema.POSE), atol=1e-9)
