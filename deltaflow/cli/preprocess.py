@@ -187,14 +187,7 @@ def _run_folder(args: argparse.Namespace) -> int:
     s = preprocess_folder(args.dir, out, args.poses, args.frame_rate, args.ground, args.ground_threshold,
                           DEFAULT_BIN_LAYOUT if layout is None else layout, progress=not args.no_progress,
                           odometry=args.odometry, odometry_max_range_m=args.odometry_max_range)
-    if s.get("odometry"):
-        from deltaflow.data.odometry import describe_summary
-
-        print(describe_summary(s["odometry"]))
-    gaps = f", {s['segments']} segments (split at gaps)" if s["segments"] > 1 else ""
-    nan = f", {s['nan_points_dropped']:,} NaN/Inf points dropped" if s["nan_points_dropped"] else ""
-    print(f"frames: {s['frames']}, points: {s['points']:,}{gaps}{nan}, ground: {s['ground']}, "
-          f"time: {s['seconds']:.1f} s → {s['out']}")
+    _print_log_summary(s, "frames", s["frames"])
     return 0
 
 
@@ -216,12 +209,17 @@ def _run_rosbag(args: argparse.Namespace) -> int:
                           args.odometry_max_range, args.ground, args.ground_threshold, progress=not args.no_progress)
     for note in s["notes"]:
         print(f"note: {note}")
+    _print_log_summary(s, "scans", s["scans"])
+    return 0
+
+
+def _print_log_summary(s: dict, unit: str, count: int) -> None:
+    """The summary of one written log (folder or bag): odometry, segments, dropped points, ground."""
     if s.get("odometry"):
         from deltaflow.data.odometry import describe_summary
 
         print(describe_summary(s["odometry"]))
     gaps = f", {s['segments']} segments (split at gaps)" if s["segments"] > 1 else ""
     nan = f", {s['nan_points_dropped']:,} NaN/Inf points dropped" if s["nan_points_dropped"] else ""
-    print(f"scans: {s['scans']}, points: {s['points']:,}{gaps}{nan}, ground: {s['ground']}, "
+    print(f"{unit}: {count}, points: {s['points']:,}{gaps}{nan}, ground: {s['ground']}, "
           f"time: {s['seconds']:.1f} s → {s['out']}")
-    return 0
