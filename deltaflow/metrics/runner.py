@@ -23,6 +23,7 @@ from deltaflow.data import schema
 from deltaflow.data.h5io import LogReader
 from deltaflow.data.index import FrameIndex
 from deltaflow.data.prediction_file import is_prediction_file, read_prediction
+from deltaflow.data.window import read_window
 from deltaflow.geometry import inverse_se3
 
 MASK_MODES = ("auto", "eval_mask", "non_ground", "all")
@@ -90,6 +91,7 @@ def iter_frames(index: FrameIndex, entries: list[tuple[int, int]], predictions: 
         raise ValueError(f"mask must be one of {MASK_MODES}, got {mask_mode!r}")
     num_frames = None if model is None else int(model.config.num_frames)
     readers: dict[int, LogReader] = {}
+    windows: dict[int, dict] = {}   # per log: the sweeps of its last model window (read_window)
     flows_file = h5py.File(predictions, "r") if predictions is not None and is_prediction_file(predictions) else None
     try:
         for li, fi in entries:
@@ -98,6 +100,7 @@ def iter_frames(index: FrameIndex, entries: list[tuple[int, int]], predictions: 
             if r is None:
                 for old in readers.values():   # one log open at a time: entries are in log order
                     old.close()
+                windows.clear()
                 readers = {li: (r := LogReader(lf.path, warn_reference_frame=False))}
             ts, ts_next = lf.timestamps[fi], lf.timestamps[fi + 1]
             where = f"{lf.path} frame {ts}"
@@ -121,12 +124,7 @@ def iter_frames(index: FrameIndex, entries: list[tuple[int, int]], predictions: 
                     pred = pred.astype(np.float64) + (p @ ego_motion[:3, :3].T + ego_motion[:3, 3] - p)
             else:
                 # history inside the frame's segment: it never reaches across a gap in the sweeps
-                positions = lf.history_positions(fi, num_frames)
-                stamps = [lf.timestamps[p] for p in positions]
-                frames = [points if t == ts else r.read(t, schema.LIDAR) for t in stamps]
-                poses = [r.read(t, schema.POSE).astype(np.float64) for t in stamps]
-                ground = ([r.read(t, schema.GROUND_MASK).astype(bool) for t in stamps]
-                          if all(r.has(t, schema.GROUND_MASK) for t in stamps) else None)
+                frames, poses, ground = read_window(r, lf, fi, num_frames, windows.setdefault(li, {}))
                 pred = np.asarray(model.predict(frames, poses, ground))
             mask, kind, eval_mask = _read_mask(r, ts, n, mask_mode, where)
             has_labels = r.has(ts, schema.FLOW)

@@ -64,11 +64,16 @@ class SceneFlowModel(nn.Module):
         finally:
             self.train(was_training)
         self.remember(out)
-        flow = out.flow_total.float().cpu().numpy()
-        bad = ~np.isfinite(np.asarray(frames[-2], dtype=np.float64)[:, :3]).all(axis=1)
-        if bad.any():
-            flow[bad] = np.nan
-        return flow
+        return nan_where_not_finite(out.flow_total.float().cpu().numpy(), frames[-2])
+
+
+def nan_where_not_finite(flow: np.ndarray, points) -> np.ndarray:
+    """``flow`` with NaN rows where the input point (any column of x, y, z) was NaN/Inf: such points are
+    left out of the network (``frames_from_numpy``), and their flow is unknown."""
+    bad = ~np.isfinite(np.asarray(points, dtype=np.float64)[:, :3]).all(axis=1)
+    if bad.any():
+        flow[bad] = np.nan
+    return flow
 
 
 def frames_from_numpy(frames, poses, ground_masks, num_frames: int) -> Frames:

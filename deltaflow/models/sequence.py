@@ -23,11 +23,11 @@ import torch
 from deltaflow.atomic_write import atomic_path, prepare_dir
 from deltaflow.data import schema
 from deltaflow.data.batch import Frames, offsets_from_counts
-from deltaflow.data.h5io import LogReader, LogWriter, open_log
+from deltaflow.data.h5io import LogWriter, open_log
 from deltaflow.data.index import FrameIndex, LogFrames, build_index
 from deltaflow.data.prediction_file import ATTR_KIND, ATTR_SETTINGS, FLOW, KIND, VERSION
-from deltaflow.models.base import frames_from_numpy
-
+from deltaflow.data.window import read_window
+from deltaflow.models.base import frames_from_numpy, nan_where_not_finite
 
 
 @dataclass
@@ -61,15 +61,6 @@ def concat_frames(samples: list[Frames]) -> Frames:
     )
 
 
-def _sample(r: LogReader, lf: LogFrames, pos: int, num_frames: int):
-    stamps = [lf.timestamps[p] for p in lf.history_positions(pos, num_frames)]
-    frames = [r.read(t, schema.LIDAR) for t in stamps]
-    poses = [r.read(t, schema.POSE).astype(np.float64) for t in stamps]
-    ground = ([r.read(t, schema.GROUND_MASK).astype(bool) for t in stamps]
-              if all(r.has(t, schema.GROUND_MASK) for t in stamps) else None)
-    return frames, poses, ground
-
-
 @torch.no_grad()
 def predict_log(model, lf: LogFrames, batch_size: int = 1, bar=None) -> dict[int, np.ndarray]:
     """Total flow of every predicted sweep of one log, by timestamp."""
@@ -79,11 +70,12 @@ def predict_log(model, lf: LogFrames, batch_size: int = 1, bar=None) -> dict[int
     model.eval()
     try:
         with open_log(lf.path, warn_reference_frame=False) as r:
+            window: dict = {}   # each sweep read once, not num_frames times (read_window)
             for start in range(0, len(positions), batch_size):
                 chunk = positions[start:start + batch_size]
                 samples, raw = [], []
                 for pos in chunk:
-                    frames, poses, ground = _sample(r, lf, pos, model.num_frames)
+                    frames, poses, ground = read_window(r, lf, pos, model.num_frames, window)
                     try:
                         samples.append(frames_from_numpy(frames, poses, ground, model.num_frames))
                     except ValueError as err:
@@ -93,9 +85,7 @@ def predict_log(model, lf: LogFrames, batch_size: int = 1, bar=None) -> dict[int
                 flows = pred.flow_total.float().cpu().numpy()
                 bounds = pred.offsets.tolist()
                 for k, pos in enumerate(chunk):
-                    flow = flows[bounds[k]:bounds[k + 1]].copy()
-                    flow[~np.isfinite(np.asarray(raw[k], dtype=np.float64)[:, :3]).all(axis=1)] = np.nan
-                    out[lf.timestamps[pos]] = flow
+                    out[lf.timestamps[pos]] = nan_where_not_finite(flows[bounds[k]:bounds[k + 1]].copy(), raw[k])
                 if bar is not None:
                     bar.update(len(chunk))
     finally:
