@@ -11,6 +11,8 @@
   (translation linearly, rotation by slerp); a scan outside the poses' time span is an error.
 * Checks as for every reader (deltaflow/data/checks.py): strictly increasing stamps, gaps split the log
   into segments, implausible coordinates are errors; a bag that fails leaves no output.
+* Memory stays one scan: a first pass reads stamps, frames and poses; the scans are read again for
+  odometry (if asked) and for writing.
 """
 from __future__ import annotations
 
@@ -140,9 +142,34 @@ def _track(stamps, poses, where: str) -> PoseTrack:
     return PoseTrack(s[keep], p[keep])
 
 
+@dataclass
+class BagScans:
+    """What one pass over a bag finds out about its scans, before any scan is kept in memory."""
+
+    bag: Path
+    topic: str
+    stamps: list[int]                 # header stamps of the scans, in bag order
+    extrinsic: np.ndarray | None      # cloud frame → base frame (/tf_static), or None: the cloud frame is the base
+    track: PoseTrack | None           # poses from --pose-topic or --tf
+    notes: list[str]
+
+    def __iter__(self):
+        """(stamp, base-frame xyz float64, NaN rows dropped) of each scan, read from the bag again: memory
+        stays one scan, however long the recording."""
+        with _reader(self.bag) as r:
+            for conn, _, raw in r.messages(connections=[c for c in r.connections if c.topic == self.topic]):
+                msg = r.deserialize(raw, conn.msgtype)
+                stamp = _stamp_ns(msg.header)
+                xyz, dropped = cloud_xyz(msg, f"{self.bag} {self.topic} scan {stamp}")
+                if self.extrinsic is not None:
+                    xyz = xyz @ self.extrinsic[:3, :3].T + self.extrinsic[:3, 3]
+                yield stamp, xyz, dropped
+
+
 def read_bag(bag: str | Path, lidar_topic: str, pose_topic: str | None = None, tf_edge: str | None = None,
-             base_frame: str | None = None):
-    """(scans: list of (stamp ns, base-frame xyz, NaN rows dropped), PoseTrack or None, notes)."""
+             base_frame: str | None = None) -> BagScans:
+    """One pass over the bag: the scans' stamps and frame, the /tf_static extrinsic and the poses. The
+    scans themselves are read by iterating over the result."""
     bag = Path(bag)
     notes: list[str] = []
     with _reader(bag) as r:
@@ -163,7 +190,7 @@ def read_bag(bag: str | Path, lidar_topic: str, pose_topic: str | None = None, t
             if "/tf" not in topics:
                 raise BagDataError(f"{bag}: --tf {tf_edge} needs a /tf topic, and the bag has none")
         statics: dict[tuple[str, str], np.ndarray] = {}
-        stamps, track_poses, scans = [], [], []
+        pose_stamps, track_poses, scan_stamps = [], [], []
         cloud_frame = None
         wanted = [c for c in r.connections if c.topic in {lidar_topic, pose_topic, "/tf", "/tf_static"}]
         for conn, _, raw in r.messages(connections=wanted):
@@ -172,34 +199,31 @@ def read_bag(bag: str | Path, lidar_topic: str, pose_topic: str | None = None, t
                 for t in msg.transforms:
                     statics[t.header.frame_id, t.child_frame_id] = _transform(t.transform)
             elif conn.topic == pose_topic:
-                stamps.append(_stamp_ns(msg.header))
+                pose_stamps.append(_stamp_ns(msg.header))
                 track_poses.append(_pose_of(msg.pose.pose))
                 base_frame = base_frame or msg.child_frame_id
             elif conn.topic == "/tf" and tf_edge is not None:
                 for t in msg.transforms:
                     if t.header.frame_id == world and t.child_frame_id == child:
-                        stamps.append(_stamp_ns(t.header))
+                        pose_stamps.append(_stamp_ns(t.header))
                         track_poses.append(_transform(t.transform))
             elif conn.topic == lidar_topic:
-                stamp = _stamp_ns(msg.header)
-                xyz, dropped = cloud_xyz(msg, f"{bag} {lidar_topic} scan {stamp}")
+                scan_stamps.append(_stamp_ns(msg.header))
                 cloud_frame = msg.header.frame_id
-                scans.append((stamp, xyz, dropped))
-    if not scans:
+    if not scan_stamps:
         raise BagDataError(f"{bag}: topic {lidar_topic} has no messages")
     base_frame = base_frame or child
     extrinsic = statics.get((base_frame, cloud_frame)) if base_frame else None
     if extrinsic is not None:
-        scans = [(s, xyz @ extrinsic[:3, :3].T + extrinsic[:3, 3], d) for s, xyz, d in scans]
         notes.append(f"points moved from {cloud_frame} to {base_frame} with /tf_static")
     else:
         notes.append(f"no /tf_static {base_frame or '?'} → {cloud_frame}: the cloud frame {cloud_frame!r} is the base frame")
     track = None
     if pose_topic is not None or tf_edge is not None:
         source = pose_topic or f"/tf {tf_edge}"
-        track = _track(stamps, track_poses, f"{bag} {source}")
+        track = _track(pose_stamps, track_poses, f"{bag} {source}")
         notes.append(f"poses from {source} ({len(track.stamps)} poses), interpolated to the scan stamps")
-    return scans, track, notes
+    return BagScans(bag, lidar_topic, scan_stamps, extrinsic, track, notes)
 
 
 def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, pose_topic: str | None = None,
@@ -217,31 +241,32 @@ def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, p
     ground = resolve_ground_method(ground)
     t0 = time.perf_counter()
     try:
-        scans, track, notes = read_bag(bag, lidar_topic, pose_topic, tf_edge)
-        stamps = [s for s, _, _ in scans]
+        scans = read_bag(bag, lidar_topic, pose_topic, tf_edge)
+        stamps, notes = scans.stamps, scans.notes
         timing = sweep_timing(stamps, lambda i: str(stamps[i]), lambda dt: f"{dt / 1e6:.1f} ms",
                               f"{bag} {lidar_topic}", BagDataError)
         trajectory = None
-        if odometry is not None:
+        if odometry is not None:   # a pass over the scans of its own: memory stays one scan
             from deltaflow.data.odometry import odometry_poses, trajectory_summary
 
             poses = odometry_poses((xyz for _, xyz, _ in scans), odometry_max_range_m, str(bag))
             trajectory = trajectory_summary(poses)
             notes.append(f"poses from KISS-ICP (max range {odometry_max_range_m:g} m)")
         else:
-            poses = np.stack([track.at(s, f"{bag} {lidar_topic} scan {s}") for s in stamps])
+            poses = np.stack([scans.track.at(s, f"{bag} {lidar_topic} scan {s}") for s in stamps])
         attrs = {
             schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION, schema.ATTR_FRAME: "ego", schema.ATTR_UNITS: "m",
             schema.ATTR_FRAME_RATE: float(1e9 / timing.nominal_interval) if timing.nominal_interval else 10.0,
             schema.ATTR_SOURCE: f"rosbag:{bag.name}:{lidar_topic}",
             schema.ATTR_GT_OPTIONS: f'{{"ground": "{ground}", "ground_threshold_m": {ground_threshold_m}}}',
-            schema.ATTR_SOURCE_NUM_SWEEPS: len(scans),
+            schema.ATTR_SOURCE_NUM_SWEEPS: len(stamps),
             schema.ATTR_SEGMENT_STARTS: segment_starts_attr([stamps[i] for i in timing.starts]),
             "pose_source": notes[-1],
         }
         points = dropped = fallbacks = 0
         with LogWriter(out_path, attrs) as w:
-            for i, (stamp, xyz, nan_rows) in enumerate(tqdm(scans, desc="scans", disable=not progress)):
+            for i, (stamp, xyz, nan_rows) in enumerate(tqdm(scans, total=len(stamps), desc="scans",
+                                                            disable=not progress)):
                 pts = xyz.astype(np.float32)
                 gm, used = ground_mask(pts, ground, ground_threshold_m, seed=seed + i)
                 fallbacks += used != ground
@@ -256,5 +281,5 @@ def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, p
         raise
     if dropped:
         logger.warning("%s: dropped %d NaN/Inf points of %s", bag, dropped, lidar_topic)
-    return {"scans": len(scans), "points": points, "segments": timing.num_segments, "nan_points_dropped": dropped,
-            "notes": notes, "odometry": trajectory, "ground": describe_ground(ground, fallbacks, len(scans)), "seconds": time.perf_counter() - t0, "out": str(out_path)}
+    return {"scans": len(stamps), "points": points, "segments": timing.num_segments, "nan_points_dropped": dropped,
+            "notes": notes, "odometry": trajectory, "ground": describe_ground(ground, fallbacks, len(stamps)), "seconds": time.perf_counter() - t0, "out": str(out_path)}

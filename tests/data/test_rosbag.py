@@ -117,13 +117,15 @@ def test_extrinsic_applied(tmp_path):
 
     bag = tmp_path / "run"
     write_bag(bag, scans=2)
-    with_static, _, notes = read_bag(bag, "/points", pose_topic="/odom")
+    with_static = read_bag(bag, "/points", pose_topic="/odom")
     bag2 = tmp_path / "run2"
     write_bag(bag2, scans=2, tf_static=False)
-    without, _, notes2 = read_bag(bag2, "/points", pose_topic="/odom")
-    moved = without[0][1] @ MOUNT[:3, :3].T + MOUNT[:3, 3]
-    assert np.allclose(with_static[0][1], moved, atol=1e-6)
-    assert "with /tf_static" in notes[0] and "is the base frame" in notes2[0]
+    without = read_bag(bag2, "/points", pose_topic="/odom")
+    assert with_static.stamps == without.stamps and len(with_static.stamps) == 2
+    first_with, first_without = next(iter(with_static))[1], next(iter(without))[1]   # scans read on demand
+    moved = first_without @ MOUNT[:3, :3].T + MOUNT[:3, 3]
+    assert np.allclose(first_with, moved, atol=1e-6)
+    assert "with /tf_static" in with_static.notes[0] and "is the base frame" in without.notes[0]
 
 
 def test_a_preprocessed_log_written_as_a_bag_reads_back_the_same(simulated_training_data, tmp_path):
