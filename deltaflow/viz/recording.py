@@ -21,6 +21,7 @@ from deltaflow.data import schema
 from deltaflow.data.h5io import open_log
 from deltaflow.data.index import build_index
 from deltaflow.data.prediction_file import ATTR_KIND, FLOW, KIND
+from deltaflow.geometry import ego_flow, relative_pose, transform_points
 from deltaflow.viz.bev import flow_to_rgb
 
 MOVING_M = 0.05          # per frame: the dynamic threshold of the three-way EPE
@@ -69,10 +70,9 @@ def read_sweeps(flows_path: str | Path, data: str | Path | None = None):
                         continue
                     pts = r.read(ts, schema.LIDAR)
                     pose = r.read(ts, schema.POSE).astype(np.float64)
-                    ego_motion = (r.read(ts, schema.EGO_MOTION).astype(np.float64) if r.has(ts, schema.EGO_MOTION)
-                                  else np.linalg.inv(r.read(lf.timestamps[pos + 1], schema.POSE)) @ pose)
-                    p = pts.astype(np.float64)
-                    ego = (p @ ego_motion[:3, :3].T + ego_motion[:3, 3] - p).astype(np.float32)
+                    ego_motion = (r.read(ts, schema.EGO_MOTION) if r.has(ts, schema.EGO_MOTION)
+                                  else relative_pose(r.read(lf.timestamps[pos + 1], schema.POSE), pose))
+                    ego = ego_flow(ego_motion, pts.astype(np.float32))
                     yield Sweep(lf.log_id, pos, int(ts), pts, pose, group[str(ts)][FLOW][()], ego,
                                 r.read(ts, schema.FLOW) if r.has(ts, schema.FLOW) else None,
                                 r.read(ts, schema.GROUND_MASK).astype(bool) if r.has(ts, schema.GROUND_MASK) else None)
@@ -82,10 +82,6 @@ def _shown(s: Sweep) -> np.ndarray:
     """The points drawn: finite flow, not ground."""
     keep = np.isfinite(s.flow).all(axis=1)
     return keep if s.ground is None else keep & ~s.ground
-
-
-def _to_world(pose: np.ndarray, xyz: np.ndarray) -> np.ndarray:
-    return (xyz.astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]).astype(np.float32)
 
 
 def _error_rgb(err: np.ndarray) -> np.ndarray:
@@ -113,7 +109,7 @@ def write_recording(flows_path: str | Path, out: str | Path, data: str | Path | 
             rec.set_time("sweep", sequence=s.position)
             rec.set_time("time", timestamp=np.datetime64(s.timestamp, "ns"))
             keep = _shown(s)
-            world = _to_world(s.pose, s.points[keep])
+            world = transform_points(s.pose, s.points[keep].astype(np.float32))
             motion = (s.flow - s.ego_flow)[keep]
             base = s.log_id
             rec.log(f"{base}/points", rr.Points3D(world, colors=flow_to_rgb(motion[:, :2], max_magnitude), radii=0.05))
