@@ -123,18 +123,22 @@ def discard(tmp: str | Path) -> None:
 
 
 @contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
+def atomic_path(path: str | Path, writer_errors: tuple[type[Exception], ...] = ()) -> Iterator[Path]:
     """A temporary path to write ``path``'s content to; renamed onto ``path`` when the block ends
-    without an exception, deleted otherwise. OS errors inside the block become an OutputError."""
+    without an exception, deleted otherwise. OS errors inside the block become an OutputError, and so do
+    ``writer_errors``: the exception types a writer reports a failed write with (torch's zip writer: a
+    RuntimeError on a full disk)."""
     path = prepare_parent(path)
     tmp = temp_path_for(path)
     try:
         try:
             yield tmp
+        except OutputError:
+            raise
         except OSError as err:
-            if isinstance(err, OutputError):
-                raise
             raise OutputError(describe_os_error(err, path)) from None
+        except writer_errors as err:
+            raise OutputError(describe_write_failure(err, path)) from None
         commit(tmp, path)
     finally:
         discard(tmp)

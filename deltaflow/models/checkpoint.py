@@ -13,8 +13,8 @@ from typing import Any
 
 import torch
 
-from deltaflow.atomic_write import OutputError, atomic_path, describe_write_failure
 import deltaflow
+from deltaflow.atomic_write import atomic_path
 from deltaflow.config import ConfigError
 
 FORMAT_KEY = "deltaflow_checkpoint_version"
@@ -22,7 +22,6 @@ FORMAT_VERSION = 1
 # Lightning checkpoints written by deltaflow's trainer keep the validated run config (all preset
 # sections) under this hyper-parameter: the argument name of ``SceneFlowModule.__init__``.
 LIGHTNING_CONFIG_KEY = "config"
-
 
 
 class CheckpointError(ValueError):
@@ -150,16 +149,13 @@ def load_state_strict(model: torch.nn.Module, state: dict[str, torch.Tensor], pa
 def save_checkpoint(model, path: str | Path) -> Path:
     """Write deltaflow's own format (validated config + weights), atomically."""
     path = Path(path)
-    with atomic_path(path) as tmp:
-        try:
-            torch.save({
-                FORMAT_KEY: FORMAT_VERSION,
-                "deltaflow_version": deltaflow.__version__,
-                "model_config": model.config.model_dump(mode="json"),
-                "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
-            }, tmp)
-        except RuntimeError as err:   # torch's zip writer reports a full disk as a RuntimeError
-            raise OutputError(describe_write_failure(err, path)) from None
+    with atomic_path(path, writer_errors=(RuntimeError,)) as tmp:   # torch's zip writer: RuntimeError
+        torch.save({
+            FORMAT_KEY: FORMAT_VERSION,
+            "deltaflow_version": deltaflow.__version__,
+            "model_config": model.config.model_dump(mode="json"),
+            "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        }, tmp)
     return path
 
 

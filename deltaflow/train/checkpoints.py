@@ -22,7 +22,7 @@ from lightning.fabric.plugins.environments import SLURMEnvironment
 from lightning.pytorch.callbacks import Checkpoint, ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
-from deltaflow.atomic_write import OutputError, atomic_path, describe_write_failure, stale_temporaries
+from deltaflow.atomic_write import atomic_path, stale_temporaries
 from deltaflow.config import ConfigError
 from deltaflow.train.config import RunConfig
 
@@ -77,11 +77,8 @@ class AtomicCheckpointIO(TorchCheckpointIO):
     leaves the previous last.ckpt intact, never a truncated one."""
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options: Any | None = None) -> None:
-        with atomic_path(path) as tmp:
-            try:
-                super().save_checkpoint(checkpoint, tmp, storage_options)
-            except RuntimeError as err:   # torch's zip writer reports a full disk as a RuntimeError
-                raise OutputError(describe_write_failure(err, path)) from None
+        with atomic_path(path, writer_errors=(RuntimeError,)) as tmp:   # torch's zip writer: RuntimeError
+            super().save_checkpoint(checkpoint, tmp, storage_options)
 
 
 class LastCheckpoint(Checkpoint):
