@@ -59,7 +59,9 @@ class SceneConfig(StrictModel):
     ego_stop_prob: float = Field(0.2, ge=0.0, le=1.0)
     road_margin_m: float = Field(120.0, gt=10.0)        # street length before the ego start and after its end
     world_half_width_m: float = Field(45.0, gt=20.0)
-    max_slope: float = Field(0.01, ge=0.0, le=0.02)     # gentle: the ground rule and yaw-only boxes stay exact
+    # Real AV2 egos pitch up to ±2.5° on hills; beyond 3 % a bus (upright, 0.3 m clearance) would
+    # reach within a few cm of the road under its downhill end.
+    max_slope: float = Field(0.025, ge=0.0, le=0.03)
     num_moving_vehicles: int = Field(10, ge=0)
     num_parked_vehicles: int = Field(8, ge=0)
     num_pedestrians: int = Field(10, ge=0)
@@ -68,14 +70,28 @@ class SceneConfig(StrictModel):
     num_motorcyclists: int = Field(2, ge=0)
     num_wheeled_devices: int = Field(2, ge=0)
     num_static_objects: int = Field(6, ge=0)            # bollards and construction cones
-    building_density: float = Field(0.7, ge=0.0, le=1.0)
+    num_cross_vehicles: int = Field(2, ge=0)            # per intersection, on the cross street
+    building_density: float = Field(0.85, ge=0.0, le=1.0)   # share of facade units that are built
+    # Per log, a density factor drawn from this range scales traffic, pedestrians and street furniture
+    # (and, less, the buildings): sparse suburbs to dense downtown streets.
+    density_range: tuple[float, float] = (0.5, 1.4)
+    intersection_spacing_m: tuple[float, float] = (70.0, 200.0)
+    intersection_prob: float = Field(0.6, ge=0.0, le=1.0)
+    # Road surface relief (world-fixed waves) in metres at most; small enough that no ground return
+    # reaches an agent's annotation box (agents float ≥ 0.12 m, boxes reach 0.05 m below them).
+    ground_relief_m: float = Field(0.02, ge=0.0, le=0.03)
+    # Pitch and roll of the ego body (suspension), amplitude range in degrees; (0, 0) keeps it level.
+    body_motion_deg: tuple[float, float] = (0.1, 0.4)
     pole_spacing_m: tuple[float, float] = (18.0, 30.0)
-    tree_spacing_m: tuple[float, float] = (15.0, 35.0)
+    sign_spacing_m: tuple[float, float] = (25.0, 60.0)
+    clutter_spacing_m: tuple[float, float] = (8.0, 25.0)
+    tree_spacing_m: tuple[float, float] = (12.0, 30.0)
     bush_spacing_m: tuple[float, float] = (20.0, 45.0)
     placement_tries: int = Field(60, ge=1)
     city_name: str = Field("SIM", pattern=r"^[A-Z]{3}$")
 
-    @field_validator("ego_speed_mps", "pole_spacing_m", "tree_spacing_m", "bush_spacing_m")
+    @field_validator("ego_speed_mps", "pole_spacing_m", "sign_spacing_m", "clutter_spacing_m", "tree_spacing_m",
+                     "bush_spacing_m", "density_range", "intersection_spacing_m", "body_motion_deg")
     @classmethod
     def _ordered_range(cls, v: tuple[float, float]) -> tuple[float, float]:
         if not 0.0 <= v[0] <= v[1]:
@@ -84,9 +100,14 @@ class SceneConfig(StrictModel):
 
     @model_validator(mode="after")
     def _spacings_positive(self) -> "SceneConfig":
-        for name in ("pole_spacing_m", "tree_spacing_m", "bush_spacing_m"):
+        for name in ("pole_spacing_m", "sign_spacing_m", "clutter_spacing_m", "tree_spacing_m", "bush_spacing_m",
+                     "density_range", "intersection_spacing_m"):
             if getattr(self, name)[0] <= 0.0:
-                raise ValueError(f"{name}: spacing must be > 0 m")
+                raise ValueError(f"{name}: the low end must be > 0")
+        if self.intersection_spacing_m[0] < 40.0:
+            raise ValueError("intersection_spacing_m: cross streets closer than 40 m would overlap")
+        if self.body_motion_deg[1] > 3.0:
+            raise ValueError("body_motion_deg: more than 3° of suspension pitch/roll is not a road vehicle")
         return self
 
 

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from deltaflow.geometry import inverse_se3, se3_from_rt, transform_points
 from deltaflow.sim.config import LidarConfig, LidarUnitConfig
 from deltaflow.sim.raycast import ray_plane, ray_vertical_cylinder, ray_yaw_box
-from deltaflow.sim.scene import GROUND_ID, Scene
+from deltaflow.sim.scene import GROUND_ID, Scene, car_parts
 
 TWO_PI = 2.0 * np.pi
 _SWEEP_START_AZIMUTH = np.pi   # the spin starts facing backwards and turns clockwise (seen from above)
@@ -147,6 +147,20 @@ def _cast_unit(scene, cfg, unit, city_SE3_ego, ego_SE3_city, t_s, rng):
     flat = dirs.reshape(-1, 3)
     t, cos = ray_plane(origin, flat, np.array([-g.gx, -g.gy, 1.0]) / norm, g.z0 / norm)
     finite = np.isfinite(t)
+    if len(g.relief_amp):
+        # The relief moves the hit along its ray: Newton steps Δt = −r / (d_z − ∇g·d_xy) on the height
+        # residual r = z − plane − relief (d_z < 0 downwards, so a bump comes nearer), from the plane hit;
+        # grazing rays are limited to ±0.5 m of travel.
+        f = np.flatnonzero(finite)
+        d = flat[f]
+        t_plane = t[f]
+        slope_dot = np.minimum(d[:, 2] - (g.gx * d[:, 0] + g.gy * d[:, 1]), -1e-3)
+        t_f = t_plane.copy()
+        for _ in range(3):
+            p = origin + d * t_f[:, None]
+            r = p[:, 2] - g.height(p[:, :2]) - g.relief(p[:, :2])
+            t_f = np.clip(t_f - r / slope_dot, t_plane - 0.5, t_plane + 0.5)
+        t[f] = t_f
     inside = np.zeros_like(finite)
     inside[finite] = scene.inside_world(origin[:2] + flat[finite, :2] * t[finite, None])
     hits.update(all_rows, all_cols, np.where(inside, t, np.inf), cos, GROUND_ID)
@@ -201,6 +215,8 @@ def _cast_unit(scene, cfg, unit, city_SE3_ego, ego_SE3_city, t_s, rng):
             if agent.shape == "cylinder":
                 base = c_ray - np.array([0.0, 0.0, half[2]])
                 return ray_vertical_cylinder(origin, d, base, float(half[0]), float(agent.size_lwh[2]))
+            if agent.shape == "car":
+                return _ray_car(origin, d, c_ray, yaw_ray, agent.size_lwh)
             return ray_yaw_box(origin, d, c_ray, yaw_ray, half)
 
         cast(scene.agent_id(i), center, radius, fn, agent.surface.porosity)
@@ -224,6 +240,22 @@ def _cast_unit(scene, cfg, unit, city_SE3_ego, ego_SE3_city, t_s, rng):
     intensity = np.clip(np.round(inten), 0, 255).astype(np.uint8)
     offset_ns = np.round(col_offset_s[cols] * 1e9).astype(np.int32)
     return points_ego, intensity, unit.laser_numbers[rows], offset_ns, obj.astype(np.int32)
+
+
+def _ray_car(origin, dirs, center, yaw, size_lwh):
+    """Nearest hit on a vehicle's body and cabin (both yaw boxes of one rigid object)."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    heading = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=-1)
+    best_t, best_cos = None, None
+    for offset, half in car_parts(size_lwh):
+        c = center + offset[0] * heading + np.array([0.0, 0.0, offset[2]])
+        t, cos = ray_yaw_box(origin, dirs, c, yaw, half)
+        if best_t is None:
+            best_t, best_cos = t, cos
+        else:
+            nearer = t < best_t
+            best_t, best_cos = np.where(nearer, t, best_t), np.where(nearer, cos, best_cos)
+    return best_t, best_cos
 
 
 def _surface_tables(scene: Scene) -> tuple[np.ndarray, np.ndarray]:

@@ -4,6 +4,8 @@
   the AV2 vehicle (mounting from the public calibration, rounded); ≈60k points per sweep.
 - ``hdl64``: one 64-beam unit, −24.9° … +2° (HDL-64E-like), 0.17° azimuth steps.
 - ``tiny``: a 16-beam unit and a short, sparse street: for unit tests and quick demos.
+- ``waymo``: one 64-beam TOP unit like Waymo's (+2.4° … −17.6°, denser near the horizon; 2650
+  columns, so its range image is 64 × 2650; 75 m range; mounting rounded): ``--format waymo``.
 """
 from __future__ import annotations
 
@@ -30,8 +32,12 @@ def _av2_rig(azimuth_step_deg: float) -> list[LidarUnitConfig]:
 
 def _presets() -> dict[str, SimConfig]:
     hdl64 = np.linspace(-24.9, 2.0, 64).round(3).tolist()
+    waymo_top = (2.4 - 20.0 * np.linspace(0.0, 1.0, 64) ** 1.4).round(4).tolist()
     return {
-        "av2": SimConfig(lidar=LidarConfig(units=_av2_rig(0.25))),
+        "av2": SimConfig(lidar=LidarConfig(units=_av2_rig(0.2))),
+        "waymo": SimConfig(lidar=LidarConfig(units=[LidarUnitConfig(
+            name="top_lidar", elevations_deg=waymo_top, azimuth_step_deg=360.0 / 2650,
+            translation_m=(1.43, 0.0, 2.184), rpy_deg=(0.0, 0.0, -0.6))], max_range_m=75.0)),
         "hdl64": SimConfig(lidar=LidarConfig(units=[LidarUnitConfig(
             name="up_lidar", elevations_deg=hdl64, azimuth_step_deg=0.17, translation_m=(1.35, 0.0, 1.73))],
             max_range_m=120.0)),

@@ -1,8 +1,10 @@
 """The synthetic world: a ground plane, static structures, agents with trajectories, and the ego.
 
 Everything is in the city frame (metres, z up). Agents and static structures are upright
-(yaw-only) boxes or vertical cylinders; the ground is a gently sloped plane, so the map's
-ground-height raster is exact up to its cell size. Object id 0 is the ground, 1..A the agents in
+(yaw-only) boxes or vertical cylinders; vehicles are a body box with a shorter cabin on top. The
+ground is a gently sloped plane, so the map's ground-height raster is exact up to its cell size. The
+ego body rests on that plane and pitches and rolls on its suspension (as real AV2 poses do), so its
+sensors see the ground from a slightly different attitude every sweep. Object id 0 is the ground, 1..A the agents in
 ``Scene.agents`` order, A+1.. the static structures (``Scene.static_ids``).
 """
 from __future__ import annotations
@@ -23,15 +25,35 @@ ANNOTATION_PAD_M = 0.05
 
 @dataclass
 class GroundPlane:
-    """z = z0 + gx·x + gy·y in the city frame, limited to the world rectangle."""
+    """z = z0 + gx·x + gy·y in the city frame, limited to the world rectangle, plus a centimetre relief.
+
+    The relief (a few world-fixed waves, |relief| ≤ ``relief_max_m``) is what real road surfaces have:
+    without it, the ground rings of a spinning LiDAR look the same from every position, which pins
+    LiDAR odometry to zero motion. The map raster holds the plane (``height``), as real maps hold a
+    smooth surface.
+    """
 
     z0: float
     gx: float
     gy: float
+    relief_k: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))     # (M, 2) rad/m wave vectors
+    relief_amp: np.ndarray = field(default_factory=lambda: np.zeros(0))        # (M,) metres
+    relief_phase: np.ndarray = field(default_factory=lambda: np.zeros(0))      # (M,) rad
 
     def height(self, xy: np.ndarray) -> np.ndarray:
         xy = np.asarray(xy, dtype=np.float64)
         return self.z0 + self.gx * xy[..., 0] + self.gy * xy[..., 1]
+
+    @property
+    def relief_max_m(self) -> float:
+        return float(np.abs(self.relief_amp).sum())
+
+    def relief(self, xy: np.ndarray) -> np.ndarray:
+        xy = np.asarray(xy, dtype=np.float64)
+        out = np.zeros(xy.shape[:-1])
+        for k, a, ph in zip(self.relief_k, self.relief_amp, self.relief_phase):
+            out += a * np.sin(xy[..., 0] * k[0] + xy[..., 1] * k[1] + ph)
+        return out
 
 
 @dataclass
@@ -76,13 +98,53 @@ class SurfaceProps:
 
 
 @dataclass
+class BodyMotion:
+    """Pitch and roll of the ego body on its suspension: each a sum of sines (amplitudes in rad, Hz)."""
+
+    pitch_amp: np.ndarray
+    pitch_hz: np.ndarray
+    pitch_phase: np.ndarray
+    roll_amp: np.ndarray
+    roll_hz: np.ndarray
+    roll_phase: np.ndarray
+
+    def angles(self, t_s: float, speed_mps: float) -> tuple[float, float]:
+        """(pitch, roll) at ``t_s``; the road excites the suspension less at low speed, barely when stopped."""
+        gain = float(np.clip(speed_mps / FULL_BODY_MOTION_SPEED_MPS, 0.05, 1.0))
+        pitch = float(np.sum(self.pitch_amp * np.sin(2 * np.pi * self.pitch_hz * t_s + self.pitch_phase)))
+        roll = float(np.sum(self.roll_amp * np.sin(2 * np.pi * self.roll_hz * t_s + self.roll_phase)))
+        return gain * pitch, gain * roll
+
+
+FULL_BODY_MOTION_SPEED_MPS = 6.0
+
+
+# Vehicle shape ("car"): a body box of the full length and this share of the height, with a cabin of
+# CABIN_LENGTH_SHARE of the length on top, set back by CABIN_SETBACK_SHARE of the length.
+BODY_HEIGHT_SHARE = 0.55
+CABIN_LENGTH_SHARE = 0.55
+CABIN_SETBACK_SHARE = 0.1
+
+
+def car_parts(size_lwh: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """((offset, half) of the body, (offset, half) of the cabin): offsets from the shape centre, object frame."""
+    l, w, h = (float(v) for v in size_lwh)
+    body_h = BODY_HEIGHT_SHARE * h
+    body = (np.array([0.0, 0.0, -0.5 * h + 0.5 * body_h]), np.array([0.5 * l, 0.5 * w, 0.5 * body_h]))
+    cabin_l, cabin_h = CABIN_LENGTH_SHARE * l, h - body_h
+    cabin = (np.array([-CABIN_SETBACK_SHARE * l, 0.0, 0.5 * h - 0.5 * cabin_h]),
+             np.array([0.5 * cabin_l, 0.5 * w * 0.92, 0.5 * cabin_h]))
+    return body, cabin
+
+
+@dataclass
 class Agent:
     """An annotated object. Its physical shape sits ``clearance_m`` above the ground under its centre."""
 
     track_uuid: str
     category: str
     size_lwh: np.ndarray          # physical shape (3,), metres; cylinders have l = w = diameter
-    shape: str                    # "box" | "cylinder"
+    shape: str                    # "box" | "cylinder" | "car" (body + cabin, see car_parts)
     clearance_m: float
     trajectory: Trajectory
     surface: SurfaceProps
@@ -116,6 +178,8 @@ class Scene:
     static_surface: dict[int, SurfaceProps]   # object id → surface
     ground_surface: SurfaceProps
     city_name: str = "SIM"
+    body_motion: BodyMotion | None = None      # None: the ego stays level with the ground
+    static_kind: dict[int, str] = field(default_factory=dict)   # object id → "building", "kerb", "sign", …
 
     @property
     def static_ids(self) -> np.ndarray:
@@ -137,12 +201,32 @@ class Scene:
             np.abs(sl[..., 1]) <= self.world_half_width)
 
     def city_SE3_ego(self, t_s: float) -> np.ndarray:
-        """Ego pose: on the ground, yaw only (z stays vertical, as the yaw-only cuboids of AV2 assume)."""
+        """Ego pose: on the ground, its z axis along the ground normal, heading the trajectory's yaw,
+        then pitched and rolled by the body motion (AV2's ego frame: x forward, y left, z up)."""
         xy, yaw = self.ego_trajectory.at(float(t_s))
         t = np.array([xy[0], xy[1], float(self.ground.height(xy))])
-        return se3_from_rt(rotation_z(float(yaw)), t)
+        up = np.array([-self.ground.gx, -self.ground.gy, 1.0])
+        up /= np.linalg.norm(up)
+        forward = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        forward -= forward.dot(up) * up
+        forward /= np.linalg.norm(forward)
+        R = np.stack([forward, np.cross(up, forward), up], axis=1)
+        if self.body_motion is not None:
+            pitch, roll = self.body_motion.angles(float(t_s), self.ego_trajectory.speed_at(float(t_s)))
+            R = R @ rotation_y(pitch) @ rotation_x(roll)
+        return se3_from_rt(R, t)
 
 
 def rotation_z(yaw: float) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rotation_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rotation_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])

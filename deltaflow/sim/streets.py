@@ -1,11 +1,13 @@
-"""Procedural street scenes: buildings, walls, poles, trees, bushes, traffic and pedestrians.
+"""Procedural street scenes: the street's layout, its traffic and pedestrians (static content: structures.py).
 
 Layout in the street frame (s along the road, l to the left, right-hand traffic):
-four 3.5 m lanes (|l| ≤ 7), parking strips (7 ≤ |l| ≤ 9.4), sidewalks (9.4 ≤ |l| ≤ 13.4), then
-vegetation and buildings. Agents are placed by rejection sampling so that, at every frame and
+four 3.5 m lanes (|l| ≤ 7), parking strips (7 ≤ |l| ≤ 9.4), kerbs, sidewalks (9.4 ≤ |l| ≤ 13.4), then
+the frontage and buildings; cross streets at intersections carry cross traffic. Each seed draws a
+density (sparse suburb to dense downtown) that scales traffic, pedestrians and street furniture. Agents are placed by rejection sampling so that, at every frame and
 half-frame, each footprint stays ``CLEARANCE_M`` away from every other agent, the ego and every
-static footprint: the official loader grows boxes by 0.2 m (±0.1 m), so no box ever swallows a
-return of another object, and the GT flow it derives is exactly the rigid motion of what was hit.
+static footprint (kerbs: ``structures.KERB_GAP_M``): the official loader grows boxes by 0.2 m
+(±0.1 m), so no box ever swallows a return of another object, and the GT flow it derives is exactly
+the rigid motion of what was hit.
 """
 from __future__ import annotations
 
@@ -17,7 +19,8 @@ import numpy as np
 from deltaflow.categories import CATEGORY_TO_INDEX
 from deltaflow.sim import trajectory as tj
 from deltaflow.sim.config import FRAME_INTERVAL_NS, SceneConfig
-from deltaflow.sim.scene import Agent, GroundPlane, Primitives, Scene, StreetFrame, SurfaceProps
+from deltaflow.sim.scene import Agent, BodyMotion, GroundPlane, Primitives, Scene, StreetFrame, SurfaceProps
+from deltaflow.sim.structures import CROSS_STREET_HALF_M, KERB_L, build_structures
 
 CLEARANCE_M = 0.5                 # minimum gap between footprints (agents, ego, static structures)
 LANE_WIDTH_M = 3.5
@@ -38,18 +41,20 @@ class CategorySpec:
 
 
 CATEGORIES: dict[str, CategorySpec] = {
-    "REGULAR_VEHICLE": CategorySpec((4.2, 1.8, 1.4), (5.0, 2.0, 1.8), (5.0, 14.0), "box", 0.25, (20, 120)),
-    "LARGE_VEHICLE": CategorySpec((5.5, 2.1, 2.2), (7.0, 2.4, 2.8), (5.0, 12.0), "box", 0.30, (20, 100)),
+    "REGULAR_VEHICLE": CategorySpec((4.2, 1.8, 1.4), (5.0, 2.0, 1.8), (5.0, 14.0), "car", 0.25, (20, 120)),
+    "LARGE_VEHICLE": CategorySpec((5.5, 2.1, 2.2), (7.0, 2.4, 2.8), (5.0, 12.0), "car", 0.30, (20, 100)),
     "BUS": CategorySpec((11.0, 2.5, 3.0), (12.5, 2.6, 3.3), (5.0, 11.0), "box", 0.30, (30, 110)),
     "BOX_TRUCK": CategorySpec((6.5, 2.3, 3.0), (8.5, 2.5, 3.5), (5.0, 12.0), "box", 0.30, (40, 120)),
     "PEDESTRIAN": CategorySpec((0.5, 0.5, 1.55), (0.6, 0.6, 1.9), (0.8, 1.8), "cylinder", 0.15, (10, 45)),
     "BICYCLIST": CategorySpec((1.7, 0.6, 1.6), (1.9, 0.7, 1.8), (3.0, 7.0), "box", 0.15, (15, 60)),
     "MOTORCYCLIST": CategorySpec((2.0, 0.8, 1.5), (2.3, 0.9, 1.7), (6.0, 14.0), "box", 0.15, (20, 90)),
     "WHEELED_DEVICE": CategorySpec((1.0, 0.5, 1.0), (1.2, 0.6, 1.2), (1.5, 4.0), "box", 0.15, (20, 70)),
+    "BICYCLE": CategorySpec((1.6, 0.5, 0.9), (1.9, 0.7, 1.2), (0.0, 0.0), "box", 0.12, (20, 90)),
     "BOLLARD": CategorySpec((0.22, 0.22, 0.8), (0.3, 0.3, 1.0), (0.0, 0.0), "cylinder", 0.12, (60, 140)),
     "CONSTRUCTION_CONE": CategorySpec((0.3, 0.3, 0.6), (0.4, 0.4, 0.8), (0.0, 0.0), "cylinder", 0.12, (120, 220)),
 }
 VEHICLE_MIX = {"REGULAR_VEHICLE": 0.7, "LARGE_VEHICLE": 0.1, "BOX_TRUCK": 0.1, "BUS": 0.1}
+PARKED_MIX = {"REGULAR_VEHICLE": 0.75, "LARGE_VEHICLE": 0.17, "BOX_TRUCK": 0.08}
 assert all(c in CATEGORY_TO_INDEX for c in CATEGORIES)
 
 
@@ -122,9 +127,13 @@ class _Builder:
         self.times = tj.clock(self.duration_s)
         half_frame = 0.5 * FRAME_INTERVAL_NS * 1e-9
         self.occupancy = _Occupancy(np.arange(0.0, self.duration_s + 0.11, half_frame))
-        self.boxes: list[tuple] = []       # (centre, yaw, half, surface)
-        self.cyls: list[tuple] = []        # (base, radius, height, surface)
+        self.boxes: list[tuple] = []       # (centre, yaw, half, surface, kind)
+        self.cyls: list[tuple] = []        # (base, radius, height, surface, kind)
         self.agents: list[Agent] = []
+        self.density = float(rng.uniform(*cfg.density_range))          # sparse suburb … dense downtown
+        self.building_density = min(1.0, cfg.building_density * (0.75 + 0.25 * self.density))
+        self.world_half_width = cfg.world_half_width_m
+        self.clearance_m = CLEARANCE_M
 
     def uniform(self, lo_hi) -> float:
         return float(self.rng.uniform(*lo_hi))
@@ -134,21 +143,23 @@ class _Builder:
         street = StreetFrame(origin_xy=rng.uniform(-100.0, 100.0, 2), heading=float(rng.uniform(0, 2 * np.pi)))
         slope = self.uniform((0.0, cfg.max_slope))
         slope_dir = rng.uniform(0, 2 * np.pi)
-        self.ground = GroundPlane(z0=self.uniform((-1.0, 1.0)), gx=slope * np.cos(slope_dir), gy=slope * np.sin(slope_dir))
+        self.ground = GroundPlane(z0=self.uniform((-1.0, 1.0)), gx=slope * np.cos(slope_dir), gy=slope * np.sin(slope_dir),
+                                  **self._relief())
         self.street = street
 
         ego = self._ego_trajectory()
         ego_s_end = float(street.to_street(ego.xy[-1])[0])
         self.s_range = (-cfg.road_margin_m, max(ego_s_end, 0.0) + cfg.road_margin_m)
         self.occupancy.add_track(ego, EGO_SIZE_LWH[:2] / 2)
+        self._layout(ego)
 
-        self._structures()
+        build_structures(self)
         self._traffic()
 
         static_surface: dict[int, SurfaceProps] = {}
         prims = Primitives()
         first = len(self.agents) + 1
-        rows_b = [(first + i, *b) for i, b in enumerate(self.boxes)]
+        rows_b = [(first + i, *b) for i, b in enumerate(self.boxes)]   # (id, …, surface, kind)
         rows_c = [(first + len(self.boxes) + i, *c) for i, c in enumerate(self.cyls)]
         if rows_b:
             prims.box_id = np.array([r[0] for r in rows_b], np.int32)
@@ -160,14 +171,63 @@ class _Builder:
             prims.cyl_base = np.array([r[1] for r in rows_c])
             prims.cyl_radius = np.array([r[2] for r in rows_c])
             prims.cyl_height = np.array([r[3] for r in rows_c])
+        static_kind: dict[int, str] = {}
         for r in rows_b + rows_c:
             static_surface[r[0]] = r[4]
+            static_kind[r[0]] = r[5]
         return Scene(
             ground=self.ground, street=street, world_s=self.s_range, world_half_width=cfg.world_half_width_m,
             road_half_width=ROAD_HALF_WIDTH_M, lane_centers_l=list(LANE_CENTERS_L), ego_trajectory=ego,
             agents=self.agents, static=prims, static_surface=static_surface,
             ground_surface=SurfaceProps(reflectivity=self.uniform((12.0, 25.0))), city_name=cfg.city_name,
+            body_motion=self._body_motion(), static_kind=static_kind,
         )
+
+    def _relief(self) -> dict:
+        """Centimetre waves of the road surface (wavelengths 0.8–8 m), summing to ≤ ``ground_relief_m``."""
+        n = 6
+        if self.cfg.ground_relief_m <= 0.0:
+            return {}
+        wavelength = np.exp(self.rng.uniform(np.log(0.8), np.log(8.0), n))
+        angle = self.rng.uniform(0.0, np.pi, n)
+        k = (2 * np.pi / wavelength)[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1)
+        amp = self.rng.uniform(0.5, 1.0, n)
+        amp *= self.cfg.ground_relief_m / amp.sum()
+        return {"relief_k": k, "relief_amp": amp, "relief_phase": self.rng.uniform(0.0, 2 * np.pi, n)}
+
+    def _body_motion(self) -> BodyMotion | None:
+        lo, hi = self.cfg.body_motion_deg
+        if hi <= 0.0:
+            return None
+        def part():   # a slow and a faster mode, the faster one half as strong
+            amp = np.radians(self.uniform((lo, hi))) * np.array([1.0, 0.5])
+            return amp, self.rng.uniform([0.3, 1.0], [1.0, 2.5]), self.rng.uniform(0.0, 2 * np.pi, 2)
+        (pa, pf, pp), (ra, rf, rp) = part(), part()
+        return BodyMotion(pa, pf, pp, ra, rf, rp)
+
+    def _layout(self, ego: tj.Trajectory) -> None:
+        """Cross streets and crosswalks, drawn before anything is placed."""
+        cfg, rng = self.cfg, self.rng
+        s0, s1 = self.s_range
+        ego_s = self.street.to_street(ego.xy)[:, 0]
+        self.intersections: list[float] = []
+        s = s0 + self.uniform((20.0, cfg.intersection_spacing_m[1]))
+        while s < s1 - 20.0:
+            if rng.random() < cfg.intersection_prob:
+                self.intersections.append(float(s))
+            s += self.uniform(cfg.intersection_spacing_m)
+        # Crosswalks at every intersection, and one mid-block near the ego's path.
+        self.crosswalks = [x + k * (CROSS_STREET_HALF_M - 2.0) for x in self.intersections for k in (-1.0, 1.0)]
+        mid = self.uniform((float(ego_s.min()) - 10.0, float(ego_s.max()) + 30.0))
+        if all(abs(mid - x) > CROSS_STREET_HALF_M + 4.0 for x in self.intersections):
+            self.crosswalks.append(mid)
+
+    def spacing(self, lo_hi) -> tuple[float, float]:
+        """A spacing range scaled by the scene's density (denser: closer)."""
+        return (lo_hi[0] / self.density, lo_hi[1] / self.density)
+
+    def count(self, n: int) -> int:
+        return int(round(n * self.density))
 
     # -- helpers in the street frame
     def _traj(self, s0, l0, heading_street, speed, yaw_rate=None) -> tj.Trajectory:
@@ -187,73 +247,26 @@ class _Builder:
         l0 = float(self.rng.choice([-1.75, -5.25]))
         return self._traj(0.0, l0, 0.0, speed)
 
-    def _add_box(self, s, l, ds, dl, z_bottom, height, surface, yaw_street=0.0, footprint=True):
+    def add_box(self, s, l, ds, dl, z_bottom, height, surface, kind: str, yaw_street=0.0, footprint=True,
+                footprint_half_l: float | None = None):
+        """A static box; ``footprint_half_l`` registers a narrower footprint (kerbs: a smaller gap suffices)."""
         xy = self.street.to_city(np.array([s, l]))
         yaw = self.street.heading + yaw_street
         self.boxes.append((np.array([xy[0], xy[1], z_bottom + 0.5 * height]), yaw,
-                           np.array([0.5 * ds, 0.5 * dl, 0.5 * height]), surface))
+                           np.array([0.5 * ds, 0.5 * dl, 0.5 * height]), surface, kind))
         if footprint:
-            self.occupancy.add_static(xy, yaw, [0.5 * ds, 0.5 * dl])
+            self.occupancy.add_static(xy, yaw, [0.5 * ds, 0.5 * dl if footprint_half_l is None else footprint_half_l])
 
-    def _add_cyl(self, s, l, radius, z_bottom, height, surface, footprint=True):
+    def add_cyl(self, s, l, radius, z_bottom, height, surface, kind: str, footprint=True):
         xy = self.street.to_city(np.array([s, l]))
-        self.cyls.append((np.array([xy[0], xy[1], z_bottom]), radius, height, surface))
+        self.cyls.append((np.array([xy[0], xy[1], z_bottom]), radius, height, surface, kind))
         if footprint:
             self.occupancy.add_static(xy, 0.0, [radius, radius])
 
-    def _ground_z(self, s, l, spread=0.0) -> float:
-        """Ground height at (s, l) minus the largest drop within ``spread`` m (structures reach into the ground)."""
+    def ground_z(self, s, l, spread=0.0) -> float:
+        """Ground height at (s, l) minus the largest drop within ``spread`` m, minus 0.3 m (structures reach into the ground)."""
         slope = np.hypot(self.ground.gx, self.ground.gy)
         return float(self.ground.height(self.street.to_city(np.array([s, l])))) - slope * spread - 0.3
-
-    def _structures(self) -> None:
-        cfg, rng = self.cfg, self.rng
-        s0, s1 = self.s_range
-        for side in (-1.0, 1.0):
-            s = s0
-            while s < s1:                                   # buildings and walls
-                length = self.uniform((8.0, 30.0))
-                if rng.random() < cfg.building_density:
-                    if rng.random() < 0.25:                 # a low wall along the sidewalk, in ≤ 20 m pieces
-                        n = int(np.ceil(length / 20.0))
-                        for k in range(n):
-                            piece = length / n
-                            sc = s + (k + 0.5) * piece
-                            self._add_box(sc, side * 14.3, piece, 0.3, self._ground_z(sc, side * 14.3, piece),
-                                          self.uniform((1.0, 2.5)) + 0.3,
-                                          SurfaceProps(self.uniform((30.0, 80.0))))
-                    else:
-                        depth = self.uniform((8.0, 20.0))
-                        l_c = side * (self.uniform((15.0, 22.0)) + 0.5 * depth)
-                        sc = s + 0.5 * length
-                        self._add_box(sc, l_c, length, depth, self._ground_z(sc, l_c, length + depth),
-                                      self.uniform((4.0, 20.0)) + 0.5, SurfaceProps(self.uniform((30.0, 90.0))))
-                s += length + self.uniform((2.0, 12.0))
-            s = s0 + self.uniform(cfg.pole_spacing_m)
-            while s < s1:                                   # poles at the curb
-                r = self.uniform((0.1, 0.2))
-                self._add_cyl(s, side * 9.75, r, self._ground_z(s, side * 9.75), self.uniform((5.0, 9.0)),
-                              SurfaceProps(self.uniform((60.0, 110.0))))
-                s += self.uniform(cfg.pole_spacing_m)
-            s = s0 + self.uniform(cfg.tree_spacing_m)
-            while s < s1:                                   # trees: trunk + porous crown above the sidewalk
-                l = side * self.uniform((13.7, 14.0))
-                trunk_h = self.uniform((2.8, 3.5))
-                z = self._ground_z(s, l)
-                self._add_cyl(s, l, self.uniform((0.12, 0.25)), z, trunk_h + 0.3, SurfaceProps(self.uniform((20.0, 40.0))))
-                self._add_cyl(s, l, self.uniform((1.2, 2.0)), z + 0.3 + trunk_h, self.uniform((2.0, 4.0)),
-                              SurfaceProps(self.uniform((10.0, 30.0)), noise_scale=3.0, porosity=0.4),
-                              footprint=False)        # crown is ≥ 2.8 m up, above every sidewalk agent
-                s += self.uniform(cfg.tree_spacing_m)
-            s = s0 + self.uniform(cfg.bush_spacing_m)
-            while s < s1:                                   # bushes: clusters of small porous boxes
-                for _ in range(int(rng.integers(3, 7))):
-                    ds, dl, h = self.uniform((0.4, 1.2)), self.uniform((0.4, 0.8)), self.uniform((0.4, 1.2))
-                    sc, lc = s + self.uniform((-1.5, 1.5)), side * self.uniform((14.0, 14.5))
-                    self._add_box(sc, lc, ds, dl, self._ground_z(sc, lc, ds), h + 0.3,
-                                  SurfaceProps(self.uniform((10.0, 35.0)), noise_scale=3.0, porosity=0.3),
-                                  yaw_street=self.uniform((0.0, np.pi)))
-                s += self.uniform(cfg.bush_spacing_m)
 
     # -- agents
     def _try_add(self, category: str, make_traj) -> bool:
@@ -298,27 +311,51 @@ class _Builder:
 
     def _traffic(self) -> None:
         cfg, rng = self.cfg, self.rng
-        cats = list(VEHICLE_MIX)
-        probs = np.array(list(VEHICLE_MIX.values()))
-        for _ in range(cfg.num_moving_vehicles):
+        cats, probs = list(VEHICLE_MIX), np.array(list(VEHICLE_MIX.values()))
+        for _ in range(self.count(cfg.num_moving_vehicles)):
             c = str(rng.choice(cats, p=probs / probs.sum()))
             self._try_add(c, self._lane_traj(c, LANE_CENTERS_L))
-        for _ in range(cfg.num_motorcyclists):
+        for x in self.intersections:
+            for _ in range(cfg.num_cross_vehicles):
+                c = str(rng.choice(cats, p=probs / probs.sum()))
+                self._try_add(c, self._cross_traj(c, x))
+        for _ in range(self.count(cfg.num_motorcyclists)):
             self._try_add("MOTORCYCLIST", self._lane_traj("MOTORCYCLIST", LANE_CENTERS_L))
-        for _ in range(cfg.num_bicyclists):
+        for _ in range(self.count(cfg.num_bicyclists)):
             self._try_add("BICYCLIST", self._lane_traj("BICYCLIST", (-6.3, 6.3)))
-        for _ in range(cfg.num_parked_vehicles):
-            c = str(rng.choice(["REGULAR_VEHICLE", "REGULAR_VEHICLE", "REGULAR_VEHICLE", "LARGE_VEHICLE"]))
-            self._try_add(c, lambda lwh: self._parked(8.2))
-        for _ in range(cfg.num_static_objects):
-            c = str(rng.choice(["BOLLARD", "CONSTRUCTION_CONE"]))
-            self._try_add(c, lambda lwh: self._parked(self.uniform((9.5, 10.0))))
-        for _ in range(cfg.num_pedestrians):
+        pcats, pprobs = list(PARKED_MIX), np.array(list(PARKED_MIX.values()))
+        for _ in range(self.count(cfg.num_parked_vehicles)):
+            c = str(rng.choice(pcats, p=pprobs / pprobs.sum()))
+            self._try_add(c, self._parked_at_kerb)
+        for _ in range(self.count(cfg.num_static_objects)):
+            c = str(rng.choice(["BOLLARD", "CONSTRUCTION_CONE", "BICYCLE"]))
+            self._try_add(c, lambda lwh, c=c: self._parked(self.uniform((10.3, 10.8)) if c != "BICYCLE"
+                                                           else self.uniform((12.4, 12.9))))
+        for _ in range(self.count(cfg.num_pedestrians)):
             self._try_add("PEDESTRIAN", self._sidewalk_traj("PEDESTRIAN"))
-        for _ in range(cfg.num_wheeled_devices):
+        for _ in range(self.count(cfg.num_wheeled_devices)):
             self._try_add("WHEELED_DEVICE", self._sidewalk_traj("WHEELED_DEVICE"))
         for _ in range(cfg.num_crossing_pedestrians):
             self._try_add("PEDESTRIAN", self._crossing_traj)
+
+    def _cross_traj(self, category, x):
+        """Cross traffic on the cross street at ``x``: through the intersection along l."""
+        spec = CATEGORIES[category]
+
+        def make(lwh):
+            lane = float(self.rng.choice(LANE_CENTERS_L))        # lane offset along s
+            direction = 1.0 if lane < 0 else -1.0                # right-hand traffic on the cross street
+            l0 = -direction * self.uniform((15.0, self.cfg.world_half_width_m + 10.0))
+            v = self.uniform(spec.speed)
+            return self._traj(x - direction * lane, l0, direction * 0.5 * np.pi, tj.constant(self.times, v))
+        return make
+
+    def _parked_at_kerb(self, lwh):
+        """Parked against the kerb: its edge ``KERB_GAP_M`` + 0.01 m from the kerb stone."""
+        side = float(self.rng.choice([-1.0, 1.0]))
+        heading = 0.0 if side < 0 else np.pi
+        abs_l = KERB_L[0] - 0.2 - 0.5 * float(lwh[1]) - 0.01
+        return self._traj(self.uniform(self.s_range), side * abs_l, heading, tj.constant(self.times, 0.0))
 
     def _parked(self, abs_l):
         side = float(self.rng.choice([-1.0, 1.0]))
@@ -353,7 +390,7 @@ class _Builder:
         accel = 1.5
         speed = tj.window(self.times, v, start, start + width / v + v / accel, accel)   # covers ≈ width
         heading = -0.5 * np.pi if side > 0 else 0.5 * np.pi
-        s0 = self.uniform((self.s_range[0] + self.cfg.road_margin_m * 0.5, self.s_range[1] - self.cfg.road_margin_m * 0.5))
+        s0 = float(self.rng.choice(self.crosswalks)) + self.uniform((-1.2, 1.2))   # on a crosswalk (kerb open)
         return self._traj(s0, side * (SIDEWALK_L[0] + 0.6), heading, speed)
 
 

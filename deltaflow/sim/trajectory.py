@@ -33,6 +33,13 @@ class Trajectory:
     def is_static(self) -> bool:
         return bool(np.all(self.xy == self.xy[0]) and np.all(self.yaw == self.yaw[0]))
 
+    def speed_at(self, t_s: float) -> float:
+        """Speed (m/s) over the integration step that holds ``t_s``."""
+        if len(self.times_s) < 2:
+            return 0.0
+        k = int(np.clip(np.searchsorted(self.times_s, t_s, "right") - 1, 0, len(self.times_s) - 2))
+        return float(np.linalg.norm(self.xy[k + 1] - self.xy[k]) / (self.times_s[k + 1] - self.times_s[k]))
+
     def max_speed(self) -> float:
         step = np.linalg.norm(np.diff(self.xy, axis=0), axis=1)
         return float(step.max() / TRAJECTORY_DT_S) if len(step) else 0.0

@@ -70,7 +70,16 @@ def test_num_interior_pts_and_annotation_columns(simulated):
     assert table.schema.names == ["timestamp_ns", "track_uuid", "category", "length_m", "width_m", "height_m",
                                   "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m", "num_interior_pts"]
     df = table.to_pandas()
-    assert set(df.category) <= set(CATEGORY_TO_INDEX) and (df.qx == 0).all() and (df.qy == 0).all()
+    assert set(df.category) <= set(CATEGORY_TO_INDEX)
+    # Cuboids stand upright in the city frame; in the ego frame they carry the ego's small pitch/roll
+    # (real AV2 files write them yaw-only in the ego frame, which is off by that tilt).
+    from scipy.spatial.transform import Rotation
+    R_ego_obj = Rotation.from_quat(df[["qx", "qy", "qz", "qw"]].to_numpy()).as_matrix()
+    index = {int(t): i for i, t in enumerate(log.timestamps_ns)}
+    R_city_ego = np.stack([log.city_SE3_ego[index[int(t)]][:3, :3] for t in df.timestamp_ns])
+    up = np.einsum("nij,njk->nik", R_city_ego, R_ego_obj)[:, :, 2]
+    np.testing.assert_allclose(up, np.tile([0.0, 0.0, 1.0], (len(up), 1)), atol=1e-9)
+    assert np.abs(df.qx).max() > 0 or np.abs(df.qy).max() > 0       # the ego did pitch/roll
     cuboids = CuboidList.from_feather(log_dir / "annotations.feather")
     pts = {int(t): log.sweeps[i].points_ego.astype(np.float64) for i, t in enumerate(log.timestamps_ns)}
     for c, n in zip(cuboids.cuboids, df.num_interior_pts):
@@ -88,13 +97,13 @@ def test_static_world_with_moving_ego_has_zero_residual(tmp_path):
     cfg.scene = cfg.scene.model_copy(update=dict(
         num_moving_vehicles=0, num_pedestrians=0, num_crossing_pedestrians=0, num_bicyclists=0,
         num_motorcyclists=0, num_wheeled_devices=0, num_parked_vehicles=6, num_static_objects=4,
-        ego_speed_mps=(8.0, 8.0), ego_stop_prob=0.0))
+        ego_speed_mps=(8.0, 8.0), ego_stop_prob=0.0, density_range=(1.0, 1.0)))
     simulate_dataset(tmp_path / "static" / "sensor" / "val", 1, 3, seed=11, preset=cfg, progress=False)
     loader = av2_loader.SceneFlowDataloader(str(tmp_path), "static", "val")
     for i in range(len(loader)):
         sweep0, _, ego1_SE3_ego0, flow = loader[i]
         T = ego1_SE3_ego0.matrix()[0].numpy().astype(np.float64)
-        np.testing.assert_allclose(np.linalg.norm(T[:3, 3]), 0.8, atol=1e-5)   # 8 m/s for 0.1 s
+        np.testing.assert_allclose(np.linalg.norm(T[:3, 3]), 0.8, atol=5e-5)   # 8 m/s for 0.1 s (float32 poses)
         pc = sweep0.lidar.as_tensor()[:, :3].numpy().astype(np.float64)
         rigid = pc @ T[:3, :3].T + T[:3, 3] - pc
         assert (flow.category_indices.numpy() > 0).sum() > 50      # parked cars' boxes were used

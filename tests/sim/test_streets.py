@@ -6,6 +6,7 @@ from deltaflow.sim.config import SceneConfig
 from deltaflow.sim.lidar import LidarUnit, cast_sweep
 from deltaflow.sim.presets import get_preset
 from deltaflow.sim.streets import CATEGORIES, CLEARANCE_M, EGO_SIZE_LWH, generate_street_scene
+from deltaflow.sim.structures import KERB_GAP_M
 
 FRAMES = 150
 
@@ -68,11 +69,20 @@ def test_footprints_keep_their_distance_at_every_frame(scenes):
         A = np.stack([boxes[k] for k in i], 1)                           # (T, P, 4, 2)
         B = np.stack([boxes[k] for k in j], 1)
         assert _gap(A, B).min() >= CLEARANCE_M - 1e-6
-        # …and from every static structure at ground level (poles, trunks as circles; walls, bushes as boxes).
+        # …and from every static structure at ground level (poles, trunks as circles; walls, bushes as boxes);
+        # kerbs (0.15 m high, below every annotation box) only KERB_GAP_M; structures ≥ 2.3 m up (awnings,
+        # sign panels, upper floors, tree crowns) are above every agent that can reach them.
         st = sc.static
         low_cyl = st.cyl_base[:, 2] < sc.ground.height(st.cyl_base[:, :2]) + 0.5       # not tree crowns
         cyl_xy, cyl_r = st.cyl_base[low_cyl, :2], st.cyl_radius[low_cyl]
-        walls = _corners(st.box_center[:, :2], st.box_yaw, st.box_half[:, :2])          # (S, 4, 2)
+        bottom = st.box_center[:, 2] - st.box_half[:, 2] - sc.ground.height(st.box_center[:, :2])
+        kerb = np.array([sc.static_kind[int(i)] == "kerb" for i in st.box_id])
+        assert kerb.any()
+        kerb_boxes = _corners(st.box_center[kerb, :2], st.box_yaw[kerb], st.box_half[kerb, :2])
+        low = (bottom < 2.3) & ~kerb
+        assert (low | kerb).sum() < len(bottom)                                          # elevated ones exist
+        walls = _corners(st.box_center[low, :2], st.box_yaw[low], st.box_half[low, :2])  # (S, 4, 2)
+        walls_c, walls_h = st.box_center[low, :2], st.box_half[low, :2]
         for xy, yaw, h in tracks:
             rel = cyl_xy[None] - xy[:, None]                                            # (T, C, 2)
             c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
@@ -81,10 +91,12 @@ def test_footprints_keep_their_distance_at_every_frame(scenes):
             assert (outside - cyl_r).min() >= CLEARANCE_M - 1e-6
             box = _corners(xy, yaw, h)                                                  # (T, 4, 2)
             # Only pairs whose bounding circles come within the clearance can violate it.
-            reach = np.linalg.norm(h) + np.linalg.norm(st.box_half[:, :2], axis=1) + CLEARANCE_M
-            ti, si = np.nonzero(np.linalg.norm(xy[:, None] - st.box_center[None, :, :2], axis=-1) < reach[None])
-            if len(ti):
-                assert _gap(box[ti], walls[si]).min() >= CLEARANCE_M - 1e-6
+            for corners, centres, halves, gap in ((walls, walls_c, walls_h, CLEARANCE_M),
+                                                   (kerb_boxes, st.box_center[kerb, :2], st.box_half[kerb, :2], KERB_GAP_M)):
+                reach = np.linalg.norm(h) + np.linalg.norm(halves, axis=1) + gap
+                ti, si = np.nonzero(np.linalg.norm(xy[:, None] - centres[None], axis=-1) < reach[None])
+                if len(ti):
+                    assert _gap(box[ti], corners[si]).min() >= gap - 1e-6
 
 
 def test_av2_preset_resembles_the_av2_rig():
@@ -93,7 +105,7 @@ def test_av2_preset_resembles_the_av2_rig():
     units = [LidarUnit.from_config(u) for u in cfg.lidar.units]
     ret = cast_sweep(sc, cfg.lidar, units, 0.0, np.random.default_rng(0))
     assert [u.name for u in units] == ["up_lidar", "down_lidar"]
-    assert 45_000 < len(ret.object_id) < 80_000                      # ≈ 60k points per sweep
+    assert 80_000 < len(ret.object_id) < 125_000                     # real AV2 sweeps: ≈ 100k points
     assert set(np.unique(ret.laser_number)) <= set(range(64)) and ret.laser_number.max() >= 32
     hdl = get_preset("hdl64")
     assert len(hdl.lidar.units) == 1 and len(hdl.lidar.units[0].elevations_deg) == 64
