@@ -60,7 +60,7 @@ def test_eval_command_scores_exactly_one_on_dynamic_normalized_epe(tmp_path):
     from deltaflow.data.preprocess import preprocess_av2
     from deltaflow.sim import simulate_dataset
 
-    simulate_dataset(tmp_path / "raw", num_logs=1, num_frames=4, seed=3, preset="tiny", progress=False)
+    simulate_dataset(tmp_path / "raw", num_logs=1, num_frames=4, seed=9, preset="tiny", progress=False)
     assert preprocess_av2(tmp_path / "raw", tmp_path / "data", progress=False).ok
     assert main(["eval", str(tmp_path / "data"), "--model", "ego-motion", "--device", "cpu", "--index", "flow",
                  "--out", str(tmp_path / "ev"), "--no-bucket-table"]) == 0
