@@ -34,6 +34,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 AV2_SAMPLE = REPO.parent / "shared" / "data" / "av2_sample"
 RANGE_EDGES = [0, 5, 10, 20, 30, 50, 75, 100, 250]
+REAL_PAIR_LOG = "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
 
 
 def load() -> str:
@@ -172,7 +173,12 @@ def train_and_score(out: Path, seed: int, train_logs: int, frames: int, steps: i
             raise RuntimeError("preprocessing the simulated logs failed")
     real = out / "real_h5"
     if not real.is_dir():
-        if not preprocess_av2(AV2_SAMPLE / "sensor" / "val", real, progress=False).ok:
+        # The labelled pair's log alone (the sample's other log has one sweep, hence no pair).
+        logs = out / "real_raw"
+        logs.mkdir(parents=True, exist_ok=True)
+        if not (logs / REAL_PAIR_LOG).exists():
+            (logs / REAL_PAIR_LOG).symlink_to(AV2_SAMPLE / "sensor" / "val" / REAL_PAIR_LOG, target_is_directory=True)
+        if not preprocess_av2(logs, real, progress=False).ok:
             raise RuntimeError("preprocessing the real AV2 sample failed")
     results, budget = {}, {}
     for name, frames_override in (("deltaflow_5f", 5), ("deltaflow_2f", 2)):
