@@ -79,9 +79,9 @@ class SceneConfig(StrictModel):
     intersection_prob: float = Field(0.6, ge=0.0, le=1.0)
     # Road surface relief (world-fixed waves) in metres at most; small enough that no ground return
     # reaches an agent's annotation box (agents float ≥ 0.12 m, boxes reach 0.05 m below them).
-    ground_relief_m: float = Field(0.02, ge=0.0, le=0.03)
+    ground_relief_m: float = Field(0.03, ge=0.0, le=0.03)
     # Pitch and roll of the ego body (suspension), amplitude range in degrees; (0, 0) keeps it level.
-    body_motion_deg: tuple[float, float] = (0.1, 0.4)
+    body_motion_deg: tuple[float, float] = (0.2, 0.5)
     pole_spacing_m: tuple[float, float] = (18.0, 30.0)
     sign_spacing_m: tuple[float, float] = (25.0, 60.0)
     clutter_spacing_m: tuple[float, float] = (8.0, 25.0)
