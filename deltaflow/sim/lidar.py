@@ -96,8 +96,13 @@ def _azimuth_slices(unit: LidarUnit, phase: float, lo: float, hi: float) -> list
     return [slice(start, n), slice(0, stop - n)]
 
 
-def _grid_block(unit, phase, center_sensor, radius):
-    """Rows slice and column slices of the grid that can see a sphere (centre in the sensor frame)."""
+def _grid_block(unit, phase, center_sensor, radius, upright=None):
+    """Rows slice and column slices of the grid that can see a sphere (centre in the sensor frame).
+
+    ``upright`` = (half height, horizontal radius, city up in the sensor frame) of an upright object
+    inside that sphere: it narrows the rows to the elevations its z range can take, which for low or
+    tall objects near the sensor (kerbs, poles) is a small part of what the sphere allows.
+    """
     x, y, z = center_sensor
     r_xy = np.hypot(x, y)
     dist = np.hypot(r_xy, z)
@@ -105,8 +110,20 @@ def _grid_block(unit, phase, center_sensor, radius):
         return slice(0, len(unit.elevations)), [slice(0, unit.num_azimuths)]
     alpha = np.arcsin(radius / dist)
     elev = np.arctan2(z, r_xy)
-    rows = slice(int(np.searchsorted(unit.elevations, elev - alpha - 1e-6, "left")),
-                 int(np.searchsorted(unit.elevations, elev + alpha + 1e-6, "right")))
+    lo, hi = elev - alpha, elev + alpha
+    if upright is not None:
+        half_h, rad_xy, up = upright
+        uz = abs(float(up[2]))
+        tilt = np.sqrt(max(0.0, 1.0 - uz * uz))
+        z_half = uz * half_h + tilt * rad_xy                 # the object's extent along the sensor's z…
+        d_half = tilt * half_h + rad_xy                      # …and across it
+        d_min, d_max = r_xy - d_half, r_xy + d_half
+        if d_min > 1e-6:
+            z_lo, z_hi = z - z_half, z + z_half
+            lo = max(lo, np.arctan2(z_lo, d_min if z_lo < 0 else d_max))
+            hi = min(hi, np.arctan2(z_hi, d_min if z_hi > 0 else d_max))
+    rows = slice(int(np.searchsorted(unit.elevations, lo - 1e-6, "left")),
+                 int(np.searchsorted(unit.elevations, hi + 1e-6, "right")))
     if abs(elev) + alpha >= 0.5 * np.pi - 1e-6:
         return rows, [slice(0, unit.num_azimuths)]
     half = np.arcsin(min(1.0, np.sin(alpha) / np.cos(elev)))
@@ -166,34 +183,54 @@ def _cast_unit(scene, cfg, unit, city_SE3_ego, ego_SE3_city, t_s, rng):
     hits.update(all_rows, all_cols, np.where(inside, t, np.inf), cos, GROUND_ID)
 
     sensor_SE3_city = inverse_se3(city_SE3_sensor)
+    up_sensor = sensor_SE3_city[:3, 2]                       # city +z in the sensor frame
 
-    def cast(obj_id, center, radius, fn, porosity):
-        c_s = transform_points(sensor_SE3_city, np.asarray(center, dtype=np.float64)[None])[0]
-        if np.linalg.norm(c_s) - radius > cfg.max_range_m:
+    def cast(obj_id, center, radius, fn, porosity, upright=None, c_s=None):
+        if c_s is None:
+            c_s = transform_points(sensor_SE3_city, np.asarray(center, dtype=np.float64)[None])[0]
+        nearest = float(np.linalg.norm(c_s)) - radius
+        if nearest > cfg.max_range_m:
             return
-        rows, col_slices = _grid_block(unit, phase, c_s, radius)
+        rows, col_slices = _grid_block(unit, phase, c_s, radius, None if upright is None else (*upright, up_sensor))
         if rows.stop <= rows.start:
             return
         for cols in col_slices:
+            if not (hits.t[rows, cols] > nearest).any():     # hidden behind what was hit already
+                continue
             block = dirs[rows, cols].reshape(-1, 3)
             t, cos = fn(block, rows, cols)
             if porosity > 0.0:
                 t = np.where(rng.random(len(t)) < porosity, np.inf, t)
             hits.update(rows, cols, t, cos, obj_id)
 
+    # Static primitives nearest first, so that a block whose rays all hit something nearer already
+    # (the ground, a facade in front) is skipped; their centres go to the sensor frame at once.
     st = scene.static
-    for k in range(len(st.box_id)):
-        obj = int(st.box_id[k])
-        c, yaw, half = st.box_center[k], st.box_yaw[k], st.box_half[k]
-        cast(obj, c, float(np.linalg.norm(half)),
-             lambda d, r, cl, c=c, yaw=yaw, half=half: ray_yaw_box(origin, d, c, yaw, half),
-             scene.static_surface[obj].porosity)
-    for k in range(len(st.cyl_id)):
-        obj = int(st.cyl_id[k])
-        base, rad, h = st.cyl_base[k], float(st.cyl_radius[k]), float(st.cyl_height[k])
-        cast(obj, base + [0.0, 0.0, 0.5 * h], float(np.hypot(rad, 0.5 * h)),
-             lambda d, r, cl, base=base, rad=rad, h=h: ray_vertical_cylinder(origin, d, base, rad, h),
-             scene.static_surface[obj].porosity)
+    box_r = np.linalg.norm(st.box_half, axis=1)
+    box_cs = transform_points(sensor_SE3_city, st.box_center)
+    cyl_c = st.cyl_base.copy()
+    cyl_c[:, 2] += 0.5 * st.cyl_height
+    cyl_r = np.hypot(st.cyl_radius, 0.5 * st.cyl_height)
+    cyl_cs = transform_points(sensor_SE3_city, cyl_c)
+    nearest = np.concatenate([np.linalg.norm(box_cs, axis=1) - box_r, np.linalg.norm(cyl_cs, axis=1) - cyl_r])
+    n_box = len(box_r)
+    for j in np.argsort(nearest, kind="stable"):
+        if nearest[j] > cfg.max_range_m:
+            break
+        if j < n_box:
+            obj = int(st.box_id[j])
+            c, yaw, half = st.box_center[j], st.box_yaw[j], st.box_half[j]
+            cast(obj, c, float(box_r[j]),
+                 lambda d, r, cl, c=c, yaw=yaw, half=half: ray_yaw_box(origin, d, c, yaw, half),
+                 scene.static_surface[obj].porosity, upright=(float(half[2]), float(np.hypot(half[0], half[1]))),
+                 c_s=box_cs[j])
+        else:
+            k = j - n_box
+            obj = int(st.cyl_id[k])
+            base, rad, h = st.cyl_base[k], float(st.cyl_radius[k]), float(st.cyl_height[k])
+            cast(obj, cyl_c[k], float(cyl_r[k]),
+                 lambda d, r, cl, base=base, rad=rad, h=h: ray_vertical_cylinder(origin, d, base, rad, h),
+                 scene.static_surface[obj].porosity, upright=(0.5 * h, rad), c_s=cyl_cs[k])
 
     sweep_len_s = 1.0 / cfg.rotation_hz
     for i, agent in enumerate(scene.agents):
@@ -201,8 +238,10 @@ def _cast_unit(scene, cfg, unit, city_SE3_ego, ego_SE3_city, t_s, rng):
         center, yaw = agent.pose_at(scene.ground, t_s + (0.5 * sweep_len_s if moving else 0.0))
         half = 0.5 * agent.size_lwh
         radius = float(np.linalg.norm(half))
+        radius_xy = float(np.hypot(half[0], half[1]))
         if moving:
             radius += agent.trajectory.max_speed() * sweep_len_s
+            radius_xy += agent.trajectory.max_speed() * sweep_len_s
 
         def fn(d, rows, cols, agent=agent, center=center, yaw=yaw, half=half, moving=moving):
             if moving:   # per-ray pose at each column's firing time
@@ -219,7 +258,7 @@ def _cast_unit(scene, cfg, unit, city_SE3_ego, ego_SE3_city, t_s, rng):
                 return _ray_car(origin, d, c_ray, yaw_ray, agent.size_lwh)
             return ray_yaw_box(origin, d, c_ray, yaw_ray, half)
 
-        cast(scene.agent_id(i), center, radius, fn, agent.surface.porosity)
+        cast(scene.agent_id(i), center, radius, fn, agent.surface.porosity, upright=(float(half[2]), radius_xy))
 
     # Returns: range window, dropout, range noise, intensity.
     t_hit = hits.t
