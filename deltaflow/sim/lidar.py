@@ -164,20 +164,6 @@ def _cast_unit(scene, cfg, unit, city_SE3_ego, ego_SE3_city, t_s, rng):
     flat = dirs.reshape(-1, 3)
     t, cos = ray_plane(origin, flat, np.array([-g.gx, -g.gy, 1.0]) / norm, g.z0 / norm)
     finite = np.isfinite(t)
-    if len(g.relief_amp):
-        # The relief moves the hit along its ray: Newton steps Δt = −r / (d_z − ∇g·d_xy) on the height
-        # residual r = z − plane − relief (d_z < 0 downwards, so a bump comes nearer), from the plane hit;
-        # grazing rays are limited to ±0.5 m of travel.
-        f = np.flatnonzero(finite)
-        d = flat[f]
-        t_plane = t[f]
-        slope_dot = np.minimum(d[:, 2] - (g.gx * d[:, 0] + g.gy * d[:, 1]), -1e-3)
-        t_f = t_plane.copy()
-        for _ in range(3):
-            p = origin + d * t_f[:, None]
-            r = p[:, 2] - g.height(p[:, :2]) - g.relief(p[:, :2])
-            t_f = np.clip(t_f - r / slope_dot, t_plane - 0.5, t_plane + 0.5)
-        t[f] = t_f
     inside = np.zeros_like(finite)
     inside[finite] = scene.inside_world(origin[:2] + flat[finite, :2] * t[finite, None])
     hits.update(all_rows, all_cols, np.where(inside, t, np.inf), cos, GROUND_ID)
@@ -260,6 +246,9 @@ def _cast_unit(scene, cfg, unit, city_SE3_ego, ego_SE3_city, t_s, rng):
 
         cast(scene.agent_id(i), center, radius, fn, agent.surface.porosity, upright=(float(half[2]), radius_xy))
 
+    if len(g.relief_amp):
+        _apply_relief(g, origin, flat, hits)
+
     # Returns: range window, dropout, range noise, intensity.
     t_hit = hits.t
     valid = np.isfinite(t_hit) & (t_hit >= cfg.min_range_m) & (t_hit <= cfg.max_range_m)
@@ -279,6 +268,24 @@ def _cast_unit(scene, cfg, unit, city_SE3_ego, ego_SE3_city, t_s, rng):
     intensity = np.clip(np.round(inten), 0, 255).astype(np.uint8)
     offset_ns = np.round(col_offset_s[cols] * 1e9).astype(np.int32)
     return points_ego, intensity, unit.laser_numbers[rows], offset_ns, obj.astype(np.int32)
+
+
+def _apply_relief(g, origin, flat, hits) -> None:
+    """Move the ground hits onto the relief (after occlusion was decided on the plane: a few cm).
+
+    Newton steps Δt = −r / (d_z − ∇g·d_xy) on the height residual r = z − plane − relief (d_z < 0
+    downwards, so a bump comes nearer), from the plane hit; grazing rays move at most ±0.5 m.
+    """
+    f = np.flatnonzero(hits.obj.reshape(-1) == GROUND_ID)
+    d = flat[f]
+    t_plane = hits.t.reshape(-1)[f]
+    slope_dot = np.minimum(d[:, 2] - (g.gx * d[:, 0] + g.gy * d[:, 1]), -1e-3)
+    t_f = t_plane.copy()
+    for _ in range(3):
+        p = origin + d * t_f[:, None]
+        r = p[:, 2] - g.height(p[:, :2]) - g.relief(p[:, :2])
+        t_f = np.clip(t_f - r / slope_dot, t_plane - 0.5, t_plane + 0.5)
+    hits.t.reshape(-1)[f] = t_f
 
 
 def _ray_car(origin, dirs, center, yaw, size_lwh):
