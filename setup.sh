@@ -21,4 +21,18 @@ if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0; then
     echo "note: install libusb-1.0-0 (Debian/Ubuntu) for the evaluation parity tests"
   fi
 fi
+# The official Waymo message classes (the judge of tests/data/waymo) need protobuf<4.22, which our
+# venv's protobuf is not: a venv of their own, installed without their TensorFlow dependencies.
+# (pyarrow: the judge of the v2 Parquet layout reads our files and the official v2 component schemas.)
+if [ ! -x .venv-waymo/bin/python ] || ! .venv-waymo/bin/python -c "import waymo_open_dataset.dataset_pb2, pyarrow" 2>/dev/null; then
+  "$PY" -m venv .venv-waymo
+  .venv-waymo/bin/python -m pip install -q 'protobuf<4.22' numpy pyarrow
+  .venv-waymo/bin/python -m pip install -q --no-deps waymo-open-dataset-tf-2-12-0==1.6.7
+fi
+# nuscenes-devkit (the judge of tests/data/nuscenes; our own reader does the work) pins numpy<2, which
+# our venv's numpy is not: a venv of its own.
+if [ ! -x .venv-nuscenes/bin/python ] || ! .venv-nuscenes/bin/python -c "import nuscenes.nuscenes" 2>/dev/null; then
+  "$PY" -m venv .venv-nuscenes
+  .venv-nuscenes/bin/python -m pip install -q 'numpy<2' nuscenes-devkit==1.2.0
+fi
 echo "deltaflow is set up in $(pwd)/.venv"

@@ -97,6 +97,8 @@ def main() -> int:
     ap.add_argument("--train-logs", type=int, default=2, help="simulated training logs (30 sweeps each)")
     ap.add_argument("--train-steps", type=int, default=300, help="optimiser steps of the cpu-small ΔFlow")
     ap.add_argument("--out", type=Path, default=None, help="work folder (default: a temporary one)")
+    ap.add_argument("--model", type=Path, default=None,
+                    help="score this checkpoint instead of training one (e.g. sim_realism.py's cpu-small ΔFlow)")
     args = ap.parse_args()
     import tempfile
 
@@ -128,13 +130,19 @@ def main() -> int:
           f"per frame {odo['per_frame_mean_pct']:.2f} % mean, {odo['per_frame_max_pct']:.2f} % max; drift "
           f"{odo['drift_pct']:.2f} % of the distance (target < 1 %)")
 
-    cfg = load_run_config("deltaflow-cpu-small", [f"train.max_steps={args.train_steps}", "data.val=null",
-                                                  f"train.output_dir={out / 'runs'}", "train.run_name=own_lidar",
-                                                  "train.progress_bar=false", "train.max_epochs=1000",
-                                                  f"train.seed={args.seed}"])
     t = time.time()
-    trainer, module = train(cfg, train_dir.parent, enable_model_summary=False)
-    model = module.model.eval()
+    if args.model is not None:
+        import deltaflow
+
+        model, steps, trained_on = deltaflow.load(args.model).eval(), None, f"checkpoint {args.model}"
+    else:
+        cfg = load_run_config("deltaflow-cpu-small", [f"train.max_steps={args.train_steps}", "data.val=null",
+                                                      f"train.output_dir={out / 'runs'}", "train.run_name=own_lidar",
+                                                      "train.progress_bar=false", "train.max_epochs=1000",
+                                                      f"train.seed={args.seed}"])
+        trainer, module = train(cfg, train_dir.parent, enable_model_summary=False)
+        model, steps = module.model.eval(), int(trainer.global_step)
+        trained_on = f"{steps} steps on {args.train_logs} synthetic logs"
     train_s = time.time() - t
     rows = {}
     for name, log in logs.items():
@@ -142,14 +150,13 @@ def main() -> int:
         predict_logs(model, log.parent, flows, progress=False)
         rows[name] = score(flows, test_log)
     ratio = rows["KISS-ICP"]["mean_dynamic"] / rows["true poses"]["mean_dynamic"]
-    print(f"cpu-small ΔFlow, {trainer.global_step} steps on {args.train_logs} synthetic logs ({train_s:.0f} s), "
-          f"scored on the test log's labels:")
+    print(f"cpu-small ΔFlow, {trained_on} ({train_s:.0f} s), scored on the test log's labels:")
     print(f"{'poses':<12} {'three-way m':>12} {'Mean Dynamic':>13}")
     for name, r in rows.items():
         print(f"{name:<12} {r['three_way']:>12.4f} {r['mean_dynamic']:>13.4f}")
     print(f"Mean Dynamic with odometry / with true poses: {ratio:.3f} (target ≤ 1.10); total {time.time() - t0:.0f} s, "
           f"load average {os.getloadavg()[0]:.2f}")
-    print(json.dumps({"odometry": odo, "scores": rows, "mean_dynamic_ratio": ratio, "steps": int(trainer.global_step),
+    print(json.dumps({"odometry": odo, "scores": rows, "mean_dynamic_ratio": ratio, "steps": steps, "model": trained_on,
                       "threads": torch.get_num_threads()}))
     return 0
 

@@ -30,3 +30,22 @@ def test_gpu_check_sections_run_on_cpu(gpu_check):
     assert lat["median_ms_per_frame"] > 0
     mem = gpu_check.training_memory("cpu", (2,))
     assert mem["frames"][2]["peak_mb"] is None and mem["frames"][2]["step_s"] > 0
+
+
+def test_waymo_pipeline_benchmark_runs_at_tiny_size(tmp_path):
+    import waymo_pipeline
+
+    res = waymo_pipeline.run("any", 3, "tiny", 0, tmp_path)
+    assert res["max_flow_error_valid_m"] <= 1e-4 and res["valid_points"] > 1000
+    assert res["category_mismatches"] == res["valid_mask_mismatches"] == res["ground_mask_mismatches_vs_reference_rule"] == 0
+
+
+def test_sim_realism_sections_run_at_tiny_size(tmp_path, av2_sample):
+    import sim_realism
+
+    d = sim_realism.drift(0, 6, "tiny")
+    assert d["distance_m"] > 1.0 and d["drift_pct"] >= 0.0 and d["sim_s_per_sweep"] > 0
+    st = sim_realism.statistics([0], 3, "tiny", tmp_path)
+    real, sim = st["real_av2"], st["simulated"]
+    assert real["sweeps"] == 3 and 90_000 < real["points"] < 110_000          # the sample's three sweeps
+    assert 0.0 < sim["ground_fraction"] < 1.0 and abs(sum(sim["range_hist"]) - 1.0) < 1e-9

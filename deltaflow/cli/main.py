@@ -9,6 +9,7 @@ import sys
 COMMANDS = [
     "info",
     "preprocess",
+    "label",
     "predict",
     "view",
     "train",

@@ -1,4 +1,4 @@
-"""``deltaflow preprocess av2 RAW_DIR OUT_DIR`` and ``deltaflow preprocess folder DIR OUT``."""
+"""``deltaflow preprocess av2 RAW_DIR OUT_DIR``, ``… waymo RAW_DIR OUT_DIR`` and ``… folder DIR OUT``."""
 from __future__ import annotations
 
 import argparse
@@ -64,6 +64,28 @@ examples:
   deltaflow preprocess rosbag run/ out/ --lidar-topic /ouster/points --pose-topic /odom
   deltaflow preprocess rosbag run.mcap out/run.h5 --lidar-topic /points --odometry kiss-icp"""
 
+WAYMO_DESCRIPTION = """\
+Waymo Open v1.4 scene-flow segments -> one HDF5 file per segment, without TensorFlow (docs/waymo.md).
+RAW_DIR: *.tfrecord files, or a v2 Parquet root (lidar/, lidar_calibration/, lidar_pose/, vehicle_pose/,
+lidar_box/ and a folder with the [LiDARFlowComponent] table, e.g. lidar_flow/).
+
+frames: the TOP LiDAR's first return, range image -> vehicle-frame points (beam inclinations, column
+  azimuths, extrinsic, per-pixel poses); group keys are timestamp_micros.
+labels: Waymo's per-point velocity (world motion from t-1 to t in the vehicle axes at t, ego motion
+  removed) -> our total flow t -> t+1 in metres per frame: by default each box's rigid motion t -> t+1
+  fitted to frame t+1's labels, applied to frame t's points in that box; points in no box get the ego
+  flow; no-label-zone points and boxes without a successor are not valid (--flow-from).
+  Classes -> AV2 categories: 1 vehicle -> REGULAR_VEHICLE, 2 pedestrian -> PEDESTRIAN, 3 sign -> SIGN,
+  4 cyclist -> BICYCLIST, 0/-1 -> NONE.
+errors: a truncated record, a bad CRC, a missing field (e.g. no range_image_flow_compressed: not the
+  scene-flow release) are one line naming the file, the record and the field.
+
+example:
+  deltaflow preprocess waymo waymo/validation out/waymo_val --workers 4"""
+
+SELF_SUPERVISED_HELP = ("also compute the self-supervision labels (DUFOMap dynamic/static + HDBSCAN clusters) "
+                        "for SeFlow/TeFlow training, as `deltaflow label` does with its default settings")
+
 BIN_LAYOUT_HELP = (
     "layout of the records of .bin files: comma-separated column names, which must include x, y and z "
     "(other names are read and ignored; '_' marks an unused column), then optionally ':' and the float "
@@ -81,7 +103,7 @@ examples:
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("preprocess", help="raw data → one HDF5 file per log")
-    sub = p.add_subparsers(dest="source", metavar="SOURCE", help="what the raw data is: av2, folder or rosbag")
+    sub = p.add_subparsers(dest="source", metavar="SOURCE", help="what the raw data is: av2, waymo, nuscenes, folder or rosbag")
 
     a = sub.add_parser("av2", help="Argoverse 2 sensor logs (a folder of log folders, e.g. .../sensor/val)",
                        description="Raw Argoverse 2 sensor logs -> one HDF5 file per log with ground, GT flow "
@@ -105,6 +127,7 @@ def register(subparsers) -> None:
     a.add_argument("--compression", choices=["gzip", "lzf"], default=None,
                    help="HDF5 compression of the larger arrays (default: none, fastest to read)")
     a.add_argument("--overwrite", action="store_true", help="rewrite logs that are already complete")
+    a.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
     a.add_argument("--no-progress", action="store_true", help="no progress bars")
     a.add_argument("--debug", action="store_true", help="show tracebacks")
     a.set_defaults(func=_run_av2)
@@ -130,6 +153,7 @@ def register(subparsers) -> None:
     f.add_argument("--bin-layout", default=None, metavar="COLUMNS[:DTYPE]", help=BIN_LAYOUT_HELP)
     f.add_argument("--bin-columns", type=int, default=None, metavar="N",
                    help="shorthand for a layout of N float32 columns, x, y, z first (--bin-columns 4 = KITTI)")
+    f.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
     f.add_argument("--no-progress", action="store_true", help="no progress bar")
     f.add_argument("--debug", action="store_true", help="show tracebacks")
     f.set_defaults(func=_run_folder)
@@ -151,10 +175,35 @@ def register(subparsers) -> None:
                         "installed, else ransac")
     b.add_argument("--ground-threshold", type=float, default=0.3,
                    help="metres above the ground plane still counted as ground (default 0.3)")
+    b.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
     b.add_argument("--debug", action="store_true", help="show tracebacks")
     b.set_defaults(func=_run_rosbag)
 
+    w = sub.add_parser("waymo", help="Waymo Open v1.4 scene-flow TFRecords (a folder of segment-*.tfrecord)",
+                       description=WAYMO_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    w.add_argument("raw_dir", type=Path, help="folder of Waymo segment .tfrecord files (or one file), or a v2 root")
+    w.add_argument("out_dir", type=Path, help="output folder: <segment>.h5 per segment and the index pickles")
+    w.add_argument("--workers", type=int, default=1, help="processes (one segment each)")
+    w.add_argument("--maps", type=Path, default=None, metavar="DIR",
+                   help="ZeroFlow-layout ground rasters DIR/<segment>/ground_height.npy + se2.json "
+                        "(default RAW_DIR/maps when present)")
+    w.add_argument("--ground", choices=("auto", "map", "linefit", "ransac", "none"), default="auto",
+                   help="auto (default): the map raster where the segment has one, else linefit")
+    w.add_argument("--ground-threshold", type=float, default=0.4, help="metres (default 0.4, the reference's)")
+    w.add_argument("--flow-from", choices=("next_frame", "velocity", "reference"), default="next_frame",
+                   help="next_frame (default): each box's motion t -> t+1 fitted to frame t+1's labels (exact for "
+                        "rigid boxes); velocity: frame t's own labels extrapolated (constant velocity); reference: "
+                        "the reference's ego flow + velocity / 10")
+    w.add_argument("--compression", choices=["gzip", "lzf"], default=None, help="HDF5 compression (default none)")
+    w.add_argument("--overwrite", action="store_true", help="rewrite segments that are already complete")
+    w.add_argument("--no-progress", action="store_true", help="no progress bars")
+    w.add_argument("--debug", action="store_true", help="show tracebacks")
+    w.set_defaults(func=_run_waymo)
+
+    from deltaflow.cli.preprocess_nuscenes import register_nuscenes
+
+    register_nuscenes(sub)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -174,6 +223,23 @@ def _run_av2(args: argparse.Namespace) -> int:
         progress=not args.no_progress, compression=args.compression,
     )
     print(summary)
+    if summary.ok and args.self_supervised:
+        return _self_supervise(args.out_dir, args)
+    return 0 if summary.ok else 1
+
+
+def _run_waymo(args: argparse.Namespace) -> int:
+    from deltaflow.data.waymo.convert import WaymoOptions
+    from deltaflow.data.waymo.preprocess import preprocess_waymo
+
+    options = WaymoOptions(ground=args.ground, ground_threshold_m=args.ground_threshold,
+                           flow_from=args.flow_from)
+    summary = preprocess_waymo(args.raw_dir, args.out_dir, workers=args.workers, options=options,
+                               maps_dir=args.maps, overwrite=args.overwrite, progress=not args.no_progress,
+                               compression=args.compression)
+    print(summary)
+    if summary.ground:
+        print(f"ground: {summary.ground}")
     return 0 if summary.ok else 1
 
 
@@ -188,7 +254,7 @@ def _run_folder(args: argparse.Namespace) -> int:
                           DEFAULT_BIN_LAYOUT if layout is None else layout, progress=not args.no_progress,
                           odometry=args.odometry, odometry_max_range_m=args.odometry_max_range)
     _print_log_summary(s, "frames", s["frames"])
-    return 0
+    return _self_supervise(out, args) if args.self_supervised else 0
 
 
 def _run_rosbag(args: argparse.Namespace) -> int:
@@ -210,7 +276,15 @@ def _run_rosbag(args: argparse.Namespace) -> int:
     for note in s["notes"]:
         print(f"note: {note}")
     _print_log_summary(s, "scans", s["scans"])
-    return 0
+    return _self_supervise(out, args) if args.self_supervised else 0
+
+
+def _self_supervise(logs, args: argparse.Namespace) -> int:
+    """``--self-supervised``: `deltaflow label` with its default settings over the written logs."""
+    from deltaflow.cli.label import print_summaries
+    from deltaflow.data.selfsupervised import label_logs
+
+    return print_summaries(label_logs(logs, progress=not args.no_progress))
 
 
 def _print_log_summary(s: dict, unit: str, count: int) -> None:

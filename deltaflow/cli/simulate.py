@@ -1,23 +1,39 @@
-"""``deltaflow simulate OUT_DIR --logs K --frames F --seed S [--preset NAME]``: synthetic AV2 logs."""
+"""``deltaflow simulate OUT_DIR --logs K --frames F --seed S [--preset NAME] [--format av2|waymo|waymo-v2|nuscenes]``: synthetic logs."""
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+
+FORMATS = ["av2", "waymo", "waymo-v2", "nuscenes"]
+DEFAULT_PRESET = {"av2": "av2", "waymo": "waymo", "waymo-v2": "waymo", "nuscenes": "av2"}
 
 
 def register(subparsers) -> None:
     from deltaflow.sim.presets import list_presets
 
     p = subparsers.add_parser(
-        "simulate", help="write synthetic LiDAR logs in the Argoverse 2 sensor layout (10 Hz)",
+        "simulate", help="write synthetic LiDAR logs in the Argoverse 2 sensor layout (10 Hz), or --format waymo",
         description="Procedural street scenes ray-cast by a rotating multi-beam LiDAR, written as "
                     "OUT_DIR/<log_id>/ exactly like raw AV2 sensor logs (sweeps, poses, calibration, "
-                    "cuboids, map). OUT_DIR is what `deltaflow preprocess av2` takes. Sweeps are 100 ms apart.")
+                    "cuboids, map). OUT_DIR is what `deltaflow preprocess av2` takes. Sweeps are 100 ms apart. "
+                    "--format waymo writes Waymo Open v1.4 scene-flow TFRecords instead (`deltaflow preprocess waymo`); "
+                    "--format nuscenes a nuScenes dataroot (JSON tables, samples/ and sweeps/ LIDAR_TOP .pcd.bin at "
+                    "20 Hz, keyframes with boxes at 2 Hz; `deltaflow preprocess nuscenes`).")
     p.add_argument("out_dir", type=Path, help="folder to write the raw logs to (one AV2-layout folder per log)")
     p.add_argument("--logs", type=int, default=2, help="number of logs (default 2)")
-    p.add_argument("--frames", type=int, default=150, help="sweeps per log (default 150 = 15 s)")
+    p.add_argument("--frames", type=int, default=150, help="sweeps per log (default 150 = 15 s; nuscenes: 7.5 s at 20 Hz)")
     p.add_argument("--seed", type=int, default=0, help="the same seed gives the same logs, byte for byte")
-    p.add_argument("--preset", default="av2", choices=list_presets(), help="LiDAR rig and scene (default av2)")
+    p.add_argument("--format", default="av2", choices=FORMATS,
+                   help="av2 (default): raw AV2 sensor logs; waymo: Waymo Open v1.4 scene-flow TFRecords "
+                        "(segment-<id>_with_camera_labels.tfrecord, TOP LiDAR range images, flow labels, boxes); "
+                        "waymo-v2: the same in the v2 Parquet layout (<tag>/<id>.parquet, flow in lidar_flow/); "
+                        "nuscenes: a nuScenes dataroot, --logs scenes of --frames sweeps at 20 Hz each (every 10th a "
+                        "keyframe), the preset's street seen by an HDL-32E-like LIDAR_TOP")
+    p.add_argument("--version", default="v1.0-mini", choices=["v1.0-mini", "v1.0-trainval"],
+                   help="--format nuscenes: the table version to write; scenes take its official scene names, "
+                        "train and val alternately (default v1.0-mini)")
+    p.add_argument("--preset", default=None, choices=list_presets(),
+                   help="LiDAR rig and scene (default: av2; waymo for --format waymo)")
     p.add_argument("--motion-distortion", action="store_true",
                    help="rolling shutter: per-point firing times in offset_ns, moving agents rendered at them")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and CI)")
@@ -29,6 +45,12 @@ def run(args: argparse.Namespace) -> int:
     from deltaflow.sim.config import FRAME_INTERVAL_NS
     from deltaflow.sim.simulate import MANIFEST_NAME, simulate_dataset
 
+    if args.preset is None:
+        args.preset = DEFAULT_PRESET[args.format]
+    if args.format in ("waymo", "waymo-v2"):
+        return _run_waymo(args)
+    if args.format == "nuscenes":
+        return _run_nuscenes(args)
     dirs = simulate_dataset(args.out_dir, args.logs, args.frames, seed=args.seed, preset=args.preset,
                             motion_distortion=True if args.motion_distortion else None,
                             progress=not args.no_progress)
@@ -38,4 +60,37 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {d}")
     print(f"manifest: {args.out_dir / MANIFEST_NAME}")
     print(f"next: deltaflow preprocess av2 {args.out_dir} <H5_DIR>")
+    return 0
+
+
+def _run_waymo(args: argparse.Namespace) -> int:
+    from deltaflow.sim.simulate import MANIFEST_NAME
+    from deltaflow.sim.waymo_writer import simulate_waymo_dataset
+
+    if args.motion_distortion:
+        raise ValueError(f"--format {args.format}: --motion-distortion is not supported (per-pixel poses are the "
+                         f"frame pose)")
+    paths = simulate_waymo_dataset(args.out_dir, args.logs, args.frames, seed=args.seed, preset=args.preset,
+                                   progress=not args.no_progress, layout="v2" if args.format == "waymo-v2" else "v1")
+    print(f"wrote {len(paths)} Waymo segment(s) × {args.frames} frames (100 ms apart, preset {args.preset}) "
+          f"to {args.out_dir}:")
+    for path in paths:
+        print(f"  {path}")
+    print(f"ground rasters: {args.out_dir / 'maps'}; manifest: {args.out_dir / MANIFEST_NAME}")
+    print(f"next: deltaflow preprocess waymo {args.out_dir} <H5_DIR>")
+    return 0
+
+
+def _run_nuscenes(args: argparse.Namespace) -> int:
+    from deltaflow.sim.nuscenes_writer import KEYFRAME_EVERY, SWEEP_INTERVAL_US, simulate_nuscenes
+
+    if args.motion_distortion:
+        raise ValueError("--format nuscenes: --motion-distortion is not supported (nuScenes has no per-point times)")
+    root, logs = simulate_nuscenes(args.out_dir, args.logs, args.frames, seed=args.seed, preset=args.preset,
+                                   version=args.version, progress=not args.no_progress)
+    print(f"wrote {len(logs)} nuScenes scene(s) × {args.frames} LIDAR_TOP sweeps ({SWEEP_INTERVAL_US / 1000:.0f} ms "
+          f"apart, a keyframe every {KEYFRAME_EVERY}; street of preset {args.preset}) to {root} ({args.version}):")
+    for log in logs:
+        print(f"  {log.log_id}")
+    print(f"next: deltaflow preprocess nuscenes {root} <H5_DIR> --version {args.version}")
     return 0

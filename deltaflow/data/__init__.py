@@ -16,6 +16,7 @@ _EXPORTS = {
     "build_index": "deltaflow.data.index",
     "FrameIndex": "deltaflow.data.index",
     "preprocess_av2": "deltaflow.data.preprocess",
+    "preprocess_nuscenes": "deltaflow.data.nuscenes.preprocess",
     "preprocess_folder": "deltaflow.data.folder",
     "read_points": "deltaflow.data.folder",
 }

@@ -23,6 +23,8 @@ class FrameSample:
     pose: np.ndarray              # (4, 4) float64 world_SE3_ego
     ground_mask: np.ndarray       # (N,) bool, True = ground
     timestamp: int                # ns (or the file's key)
+    dynamic: np.ndarray | None = None   # (N,) bool self-supervision label (DUFOMap), when read
+    cluster: np.ndarray | None = None   # (N,) int64 cluster of the dynamic points, 0 = none, when read
 
 
 @dataclass
@@ -54,6 +56,9 @@ class Frames:
     offsets: list[torch.Tensor]           # F × (B + 1,) int64
     poses: torch.Tensor                   # (B, F, 4, 4) float64 world_SE3_ego
     ground_mask: list[torch.Tensor] | None = None   # F × (sum_b N_bf,) bool; None = no ground given
+    # Self-supervision labels per frame (deltaflow/data/selfsupervised.py); None = not read.
+    dynamic: list[torch.Tensor] | None = None       # F × (sum_b N_bf,) bool
+    cluster: list[torch.Tensor] | None = None       # F × (sum_b N_bf,) int64, 0 = none, unique per sample
 
     @property
     def num_frames(self) -> int:
@@ -74,6 +79,8 @@ class Frames:
             offsets=[o.to(device) for o in self.offsets],
             poses=self.poses.to(device),
             ground_mask=None if self.ground_mask is None else [g.to(device) for g in self.ground_mask],
+            dynamic=None if self.dynamic is None else [d.to(device) for d in self.dynamic],
+            cluster=None if self.cluster is None else [c.to(device) for c in self.cluster],
         )
 
 

@@ -9,7 +9,12 @@ sample pairs frames across such a gap. Each frame keeps its points in its own eg
 ground points are NOT removed.
 
 ``index``: ``"flow"`` frames with labels, ``"eval"`` eval frames (official masks, else every 5th),
-``"all"`` every frame with a successor in its segment (labels None where absent, e.g. the test split).
+``"all"`` every frame with a successor in its segment (labels None where absent, e.g. the test split),
+``"ssl"`` frames with self-supervision labels (``deltaflow label``).
+
+``self_supervised=True`` (SeFlow/TeFlow training): every frame of a sample carries its
+self-supervision labels (``FrameSample.dynamic`` / ``cluster``) and no ground-truth flow is read,
+even where the file has it (``labels`` is None).
 """
 from __future__ import annotations
 
@@ -33,15 +38,16 @@ log = logging.getLogger(__name__)
 
 class SceneFlowDataset(Dataset):
     def __init__(self, paths_or_dir, num_frames: int, index: str = "flow",
-                 augment: AugmentConfig | None = None, seed: int = 0):
+                 augment: AugmentConfig | None = None, seed: int = 0, self_supervised: bool = False):
         if num_frames < 2:
             raise ValueError(f"num_frames must be >= 2 (P_t-1 and P_t), got {num_frames}")
-        if index not in ("flow", "eval", "all"):
-            raise ValueError(f"index must be 'flow', 'eval' or 'all', got {index!r}")
+        if index not in ("flow", "eval", "all", "ssl"):
+            raise ValueError(f"index must be 'flow', 'eval', 'all' or 'ssl', got {index!r}")
         self.num_frames = num_frames
         self.index_kind = index
         self.augment = augment
         self.seed = seed
+        self.self_supervised = self_supervised
         self.epoch = 0
         self.frame_index = build_index(paths_or_dir)
         entries = self.frame_index.entries(index)
@@ -93,11 +99,14 @@ class SceneFlowDataset(Dataset):
             points = r.read(ts, schema.LIDAR).astype(np.float32, copy=False)
             ground = r.read(ts, schema.GROUND_MASK).astype(bool, copy=False) if r.has(ts, schema.GROUND_MASK) \
                 else np.zeros(len(points), dtype=bool)
-            frames.append(FrameSample(points=points, pose=r.read(ts, schema.POSE).astype(np.float64),
-                                      ground_mask=ground, timestamp=int(ts)))
+            frame = FrameSample(points=points, pose=r.read(ts, schema.POSE).astype(np.float64),
+                                ground_mask=ground, timestamp=int(ts))
+            if self.self_supervised:
+                frame.dynamic, frame.cluster = self._ssl_labels(r, ts, len(points))
+            frames.append(frame)
         ts = lf.timestamps[fi]
         labels = None
-        if r.has(ts, schema.FLOW):
+        if r.has(ts, schema.FLOW) and not self.self_supervised:
             labels = FlowLabelSample(
                 flow_total=r.read(ts, schema.FLOW).astype(np.float32, copy=False),
                 is_valid=r.read(ts, schema.FLOW_IS_VALID).astype(bool, copy=False),
@@ -111,6 +120,18 @@ class SceneFlowDataset(Dataset):
             rng = np.random.default_rng([self.seed, self.epoch, item])
             sample = augment_sample(sample, self.augment, rng)
         return sample
+
+    def _ssl_labels(self, r: LogReader, ts: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        if not r.has(ts, schema.SSL_DYNAMIC):
+            raise ValueError(f"{r.path}: frame {ts} has no self-supervision labels ({schema.SSL_DYNAMIC}): "
+                             f"run `deltaflow label {r.path.parent}` first")
+        dynamic = r.read(ts, schema.SSL_DYNAMIC).astype(bool)
+        cluster = r.read(ts, schema.SSL_CLUSTER).astype(np.int64) if r.has(ts, schema.SSL_CLUSTER) \
+            else np.zeros(n, dtype=np.int64)
+        for name, arr in ((schema.SSL_DYNAMIC, dynamic), (schema.SSL_CLUSTER, cluster)):
+            if arr.shape != (n,):
+                raise ValueError(f"{r.path}: frame {ts}: {name} has shape {arr.shape} but {schema.LIDAR} has {n} points")
+        return dynamic, cluster
 
 
 def collate(samples: list[SceneFlowSample]) -> SceneFlowBatch:
@@ -143,8 +164,15 @@ def collate(samples: list[SceneFlowSample]) -> SceneFlowBatch:
     if all(s.eval_mask is not None for s in samples):
         eval_mask = torch.from_numpy(np.concatenate([s.eval_mask for s in samples]))
     timestamps = torch.tensor([[fr.timestamp for fr in s.frames] for s in samples], dtype=torch.int64)
+    dynamic = cluster = None
+    if all(fr.dynamic is not None for s in samples for fr in s.frames):
+        dynamic = [torch.from_numpy(np.concatenate([s.frames[f].dynamic for s in samples]).astype(bool))
+                   for f in range(F)]
+        cluster = [torch.from_numpy(np.concatenate([s.frames[f].cluster for s in samples]).astype(np.int64))
+                   for f in range(F)]
     return SceneFlowBatch(
-        frames=Frames(points=points, offsets=offsets, poses=poses, ground_mask=ground),
+        frames=Frames(points=points, offsets=offsets, poses=poses, ground_mask=ground, dynamic=dynamic,
+                      cluster=cluster),
         labels=labels, log_ids=[s.log_id for s in samples], timestamps=timestamps,
         frame_interval_s=dt, eval_mask=eval_mask,
     )

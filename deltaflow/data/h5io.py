@@ -99,10 +99,11 @@ class LogWriter:
 
 
 def add_datasets(path: str | Path, frames: Mapping[int | str, Mapping[str, np.ndarray]],
-                 overwrite: bool = False) -> None:
-    """Add datasets (e.g. ``deltaflow_pred``) to groups of an existing complete file, atomically."""
+                 overwrite: bool = False, attrs: Mapping[str, Any] | None = None) -> None:
+    """Add datasets (e.g. ``deltaflow_pred``) to groups of an existing complete file, atomically;
+    ``attrs`` are set on the file in the same rewrite."""
     path = Path(path)
-    with open_log(path) as reader:  # validates: complete, readable
+    with open_log(path, warn_reference_frame=False) as reader:  # validates: complete, readable
         missing = [str(ts) for ts in frames if str(ts) not in reader.group_keys]
     if missing:
         raise H5FormatError(f"{path}: no frame(s) {', '.join(missing[:5])} to add datasets to")
@@ -117,6 +118,8 @@ def add_datasets(path: str | Path, frames: Mapping[int | str, Mapping[str, np.nd
                             raise H5FormatError(f"{path}: frame {ts} already has dataset {name!r} (pass overwrite=True)")
                         del group[name]
                     group.create_dataset(name, data=np.asarray(arr))
+            for key, value in (attrs or {}).items():
+                h5.attrs[key] = value
 
 
 class LogReader:

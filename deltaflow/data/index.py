@@ -37,6 +37,7 @@ class LogFrames:
     frame_interval_s: float
     is_reference_layout: bool
     segment_starts: list[int] = field(default_factory=lambda: [0])  # first position of each segment
+    has_ssl: list[bool] = field(default_factory=list)   # self-supervision labels (schema.SSL_DYNAMIC)
 
     def segment_start(self, pos: int) -> int:
         return self.segment_starts[bisect.bisect_right(self.segment_starts, pos) - 1]
@@ -64,7 +65,8 @@ class FrameIndex:
 
     def entries(self, kind: str) -> list[tuple[int, int]]:
         """(log position, frame position) pairs. ``all``: every frame; ``flow``: frames with labels;
-        ``eval``: eval frames (see module doc)."""
+        ``eval``: eval frames (see module doc); ``ssl``: frames with self-supervision labels whose
+        successor has them too."""
         out = []
         for li, lf in enumerate(self.logs):
             n = len(lf.timestamps)
@@ -74,8 +76,11 @@ class FrameIndex:
                 pos = [i for i in range(n) if lf.has_flow[i] and lf.has_successor(i)]
             elif kind == "eval":
                 pos = [i for i in lf.eval_positions if lf.has_successor(i)]
+            elif kind == "ssl":
+                ssl = lf.has_ssl or [False] * n
+                pos = [i for i in range(n) if ssl[i] and lf.has_successor(i) and ssl[i + 1]]
             else:
-                raise ValueError(f"unknown index {kind!r}: use 'all', 'flow' or 'eval'")
+                raise ValueError(f"unknown index {kind!r}: use 'all', 'flow', 'eval' or 'ssl'")
             out.extend((li, i) for i in pos)
         return out
 
@@ -103,6 +108,7 @@ def scan_log(path: Path) -> LogFrames:
             has_eval_mask=[schema.EVAL_MASK in n for n in names],
             frame_interval_s=r.frame_interval_s, is_reference_layout=r.is_reference_layout,
             segment_starts=r.segment_starts,
+            has_ssl=[schema.SSL_DYNAMIC in n for n in names],
         )
 
 

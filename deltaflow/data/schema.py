@@ -34,6 +34,17 @@ ATTR_HAS_EVAL_MASK = "has_eval_mask"                  # official eval masks were
 # a new segment, and no pair, flow label or history window crosses from one segment into the next.
 ATTR_SEGMENT_STARTS = "segment_starts"
 
+# Optional self-supervision labels (``deltaflow label``, ``preprocess … --self-supervised``;
+# deltaflow/data/selfsupervised.py). Any schema-2 file may carry them; readers that do not know them
+# ignore them. They are versioned on their own: ATTR_SSL_VERSION says which labelling wrote them and
+# ATTR_SSL_OPTIONS (JSON) with what settings. The dataset names are the SeFlow reference's (as far as
+# we know its label script), so its labelled files are read as well.
+SSL_DYNAMIC = "dufo_label"               # (N,) uint8 1 = dynamic (DUFOMap, world frame), 0 = static; ground 0
+SSL_CLUSTER = "label"                    # (N,) int32 HDBSCAN cluster of the dynamic points, 1.., 0 = none
+SSL_VERSION = 1                          # 1: DUFOMap + component vote + HDBSCAN of the dynamic points
+ATTR_SSL_VERSION = "ssl_label_version"
+ATTR_SSL_OPTIONS = "ssl_label_options"   # JSON string
+
 # Index files written beside the logs (the reference's names): lists of [log_id, timestamp str].
 INDEX_ALL = "index_total.pkl"
 INDEX_FLOW = "index_flow.pkl"

@@ -33,6 +33,8 @@ class LossOutput:
 class SceneFlowLoss:
     """A supervised scene-flow loss chosen by :class:`LossConfig`."""
 
+    self_supervised = False
+
     def __init__(self, config: LossConfig | None = None):
         self.config = config or LossConfig()
         ref = self.config.reference_variant
@@ -74,9 +76,16 @@ class SceneFlowLoss:
         return LossOutput(total=total, terms={k: v.detach() for k, v in reduced.items()}, num_points=n)
 
 
-def build_loss(config: LossConfig | dict | None = None) -> SceneFlowLoss:
+def build_loss(config: LossConfig | dict | None = None, point_cloud_range=None):
+    """The loss of ``config``: a :class:`SceneFlowLoss` on labels, or for seflow / teflow a
+    :class:`~deltaflow.losses.selfsupervised.SelfSupervisedLoss` on the batch (``point_cloud_range``:
+    the model's, which bounds the target frames' points)."""
     if isinstance(config, dict):
         from deltaflow.config import validate
 
         config = validate(LossConfig, config, "train.loss")
+    if config is not None and config.is_self_supervised:
+        from deltaflow.losses.selfsupervised import SelfSupervisedLoss
+
+        return SelfSupervisedLoss(config, point_cloud_range)
     return SceneFlowLoss(config)

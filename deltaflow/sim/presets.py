@@ -1,7 +1,7 @@
 """Named simulation presets: LiDAR rigs resembling AV2's and a 64-beam unit, and small test worlds.
 
 - ``av2``: two stacked 32-beam units (VLP-32C beam table), the lower one mounted upside down, as on
-  the AV2 vehicle (mounting from the public calibration, rounded); ≈60k points per sweep.
+  the AV2 vehicle (mounting from the public calibration, rounded); 0.2° azimuth steps, ≈100k points per sweep (real AV2 sweeps: ≈100k).
 - ``hdl64``: one 64-beam unit, −24.9° … +2° (HDL-64E-like), 0.17° azimuth steps.
 - ``tiny``: a 16-beam unit and a short, sparse street: for unit tests and quick demos.
 - ``waymo``: one 64-beam TOP unit like Waymo's (+2.4° … −17.6°, denser near the horizon; 2650

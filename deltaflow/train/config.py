@@ -24,7 +24,9 @@ class DataConfig(StrictModel):
 
     train: str = Field("train", description="folder of training .h5 logs, relative to --data (or absolute)")
     val: str | None = Field("val", description="folder of validation .h5 logs; null = no validation")
-    train_index: Literal["flow", "all"] = Field("flow", description="SceneFlowDataset index: frames with labels")
+    train_index: Literal["flow", "all", "ssl"] = Field(
+        "flow", description="SceneFlowDataset index: flow = frames with ground-truth flow; ssl = frames with "
+        "self-supervision labels (`deltaflow label`), read without any ground-truth flow (SeFlow/TeFlow losses)")
     val_index: Literal["flow", "eval"] = Field("eval", description="eval: official eval frames (else every 5th)")
     batch_size: int = Field(2, ge=1, description="samples per device and step (global = × devices × nodes)")
     val_batch_size: int = Field(1, ge=1)
@@ -145,4 +147,10 @@ def build_run_config(sections: dict[str, Any], preset: str | None = None) -> Run
     train = dict(sections.get("train") or {})
     train["loss"] = validate(LossConfig, train.get("loss") or {}, "train.loss")
     train = validate(TrainConfig, train, "train")
+    ssl_loss, ssl_data = train.loss.is_self_supervised, data.train_index == "ssl"
+    if ssl_loss != ssl_data:
+        raise ConfigError(
+            f"train.loss.name={train.loss.name} with data.train_index={data.train_index}: the self-supervised "
+            f"losses (seflow, teflow) train on data.train_index=ssl (frames labelled by `deltaflow label`) and "
+            f"the others on ground truth (flow); set both (e.g. a deltaflow-seflow-* / deltaflow-teflow-* preset)")
     return RunConfig(model=model, data=data, train=train, preset=preset)

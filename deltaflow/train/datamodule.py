@@ -1,6 +1,7 @@
 """LightningDataModule over preprocessed HDF5 logs (one file per log, SPEC §5)."""
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import lightning as L
@@ -8,6 +9,8 @@ from torch.utils.data import DataLoader, Dataset
 
 from deltaflow.train.config import DataConfig
 from deltaflow.train.sampler import EpochIndexedDataset, ResumableDataLoader, ShardedEpochSampler
+
+log = logging.getLogger(__name__)
 
 
 def resolve_split_dir(data_dir: str | Path | None, split: str) -> Path:
@@ -57,13 +60,19 @@ class SceneFlowDataModule(L.LightningDataModule):
         if self.train_dataset is None and stage in (None, "fit"):
             self.train_dataset = SceneFlowDataset(
                 resolve_split_dir(self.data_dir, cfg.train), self.num_frames, index=cfg.train_index,
-                augment=cfg.augment, seed=self.seed,
+                augment=cfg.augment, seed=self.seed, self_supervised=cfg.train_index == "ssl",
             )
         if self.val_dataset is None and cfg.val is not None:
             self.val_dataset = SceneFlowDataset(
                 resolve_split_dir(self.data_dir, cfg.val), self.num_frames, index=cfg.val_index,
                 augment=None, seed=self.seed,
             )
+            if len(self.val_dataset) == 0 and cfg.train_index == "ssl":
+                # Self-supervised training on own logs: validation scores ground truth only where some
+                # exists; a split without any is no validation (not a failed one).
+                log.warning("%s: no frames with ground-truth flow to validate on: training without validation",
+                            resolve_split_dir(self.data_dir, cfg.val))
+                self.val_dataset = None
 
     def _rank_world(self) -> tuple[int, int]:
         t = self.trainer
@@ -123,6 +132,15 @@ def _check_labels(dataset: Dataset, config: DataConfig) -> None:
     logs = index.logs
     where = logs[0].path.parent if logs else config.train
     frames = sum(len(lf.timestamps) for lf in logs)
+    if config.train_index == "ssl":
+        labelled = sum(sum(lf.has_ssl) for lf in logs)
+        if labelled == 0:
+            raise ValueError(f"{where}: no self-supervision labels in its {len(logs)} log(s) ({frames} frames): "
+                             f"run `deltaflow label {where}` (or preprocess with --self-supervised) first")
+        if len(dataset) == 0:
+            raise ValueError(f"{where}: none of the {labelled} self-labelled frames has a labelled next frame "
+                             f"in its log: training needs logs of at least two consecutive sweeps")
+        return
     labelled = sum(sum(lf.has_flow) for lf in logs)
     if labelled == 0:
         raise ValueError(

@@ -33,18 +33,26 @@ class SceneFlowModule(L.LightningModule):
             name = self.run_config.model.name
             raise ConfigError(f"model {name!r} has no trainable weights (it optimises per frame or predicts ego "
                               f"motion): there is nothing to train; score it with `deltaflow eval DATA --model {name}`")
-        self.loss_fn = build_loss(self.run_config.train.loss)
+        self.loss_fn = build_loss(self.run_config.train.loss,
+                                  point_cloud_range=getattr(self.run_config.model, "point_cloud_range", None))
         self._evaluator = None
 
     def forward(self, frames):
         return self.model(frames)
 
     # --- training -------------------------------------------------------------------------
-    def training_step(self, batch: SceneFlowBatch, batch_idx: int) -> torch.Tensor:
+    def compute_loss(self, pred, batch: SceneFlowBatch):
+        """The configured loss of a prediction: on the labels, or (SeFlow/TeFlow) on the batch's frames
+        and self-supervision labels, never on ground-truth flow."""
+        if self.loss_fn.self_supervised:
+            return self.loss_fn(pred, batch)
         if batch.labels is None:
             raise ValueError(f"training batch of logs {batch.log_ids} has no flow labels")
+        return self.loss_fn(pred, batch.labels, batch.frame_interval_s)
+
+    def training_step(self, batch: SceneFlowBatch, batch_idx: int) -> torch.Tensor:
         pred = self.model(batch.frames)
-        out = self.loss_fn(pred, batch.labels, batch.frame_interval_s)
+        out = self.compute_loss(pred, batch)
         b = batch.frames.batch_size
         self.log("train/loss", out.total.detach(), prog_bar=True, batch_size=b)
         for name, value in out.terms.items():
@@ -61,9 +69,10 @@ class SceneFlowModule(L.LightningModule):
     def validation_step(self, batch: SceneFlowBatch, batch_idx: int) -> None:
         pred = self.model(batch.frames)
         if batch.labels is None:
-            return
-        out = self.loss_fn(pred, batch.labels, batch.frame_interval_s)
-        self.log("val/loss", out.total, batch_size=batch.frames.batch_size, sync_dist=True)
+            return  # validation scores ground truth only where it exists
+        if not self.loss_fn.self_supervised:   # (validation samples carry no self-supervision labels)
+            out = self.loss_fn(pred, batch.labels, batch.frame_interval_s)
+            self.log("val/loss", out.total, batch_size=batch.frames.batch_size, sync_dist=True)
         self._evaluator.add_batch(pred, batch)
 
     def on_validation_epoch_end(self) -> None:

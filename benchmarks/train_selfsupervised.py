@@ -1,0 +1,256 @@
+"""Self-supervised ΔFlow (SeFlow, TeFlow recipes) on simulated logs vs supervised, scored on held-out logs.
+
+    python benchmarks/train_selfsupervised.py [--seed S] [--minutes M] [--out DIR]
+
+1. simulates and preprocesses training and held-out logs (benchmarks/train_synthetic.py's
+   ``prepare_data``, cached in DIR);
+2. labels the training logs for self-supervision (``deltaflow label``: DUFOMap + component vote +
+   HDBSCAN), timed per sweep, and scores DUFOMap's dynamic labels against the simulator's true dynamic
+   points (non-ground points whose ground-truth flow minus ego flow is ≥ 0.05 m/frame, the metric's
+   dynamic threshold) — precision and recall over all points and within 35 m (the scored region);
+3. trains deltaflow-cpu-small (5 frames) three times, each in its own process, the same number of
+   steps (set from measured step times so that together they fit in M minutes): SeFlow and TeFlow
+   (``deltaflow-seflow-cpu-small`` / ``deltaflow-teflow-cpu-small``: the training logs' ground-truth
+   flow is never read, only the self-supervision labels) and supervised (the ΔFlow loss on the
+   ground truth, for the gap);
+4. scores ego-motion flow and the three models on the held-out logs (three-way EPE, Mean Dynamic
+   normalized EPE per class), then prints the results, last, as one JSON line.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from train_synthetic import evaluate, peak_rss_mib, prepare_data  # noqa: E402
+
+VARIANTS = {   # name → (preset, overrides)
+    "seflow_5f": ("deltaflow-seflow-cpu-small", []),
+    "teflow_5f": ("deltaflow-teflow-cpu-small", []),
+    "supervised_5f": ("deltaflow-cpu-small", []),
+}
+DYNAMIC_M_PER_FRAME = 0.05
+
+
+def label_and_score(h5_dir: Path) -> dict:
+    """Label every training log; DUFOMap precision/recall against the ground truth (read only here)."""
+    from deltaflow.data import schema
+    from deltaflow.data.h5io import open_log
+    from deltaflow.data.selfsupervised import LabelConfig, label_logs
+
+    t = time.perf_counter()
+    summaries = label_logs(h5_dir, LabelConfig(), progress=False)
+    wall = time.perf_counter() - t
+    failed = [s for s in summaries if s.error]
+    if failed:
+        raise RuntimeError(f"labelling failed: {failed[0].path}: {failed[0].error}")
+    done = [s for s in summaries if not s.skipped]
+    counts = {"all": np.zeros(3), "35m": np.zeros(3)}   # tp, fp, fn
+    for s in summaries:
+        with open_log(s.path) as r:
+            for ts in r.group_keys:
+                if not r.has(ts, schema.FLOW):
+                    continue
+                p = r.read(ts, schema.LIDAR).astype(np.float64)
+                T = r.read(ts, schema.EGO_MOTION)
+                residual = np.linalg.norm(r.read(ts, schema.FLOW) - (p @ T[:3, :3].T + T[:3, 3] - p), axis=1)
+                truth = residual >= DYNAMIC_M_PER_FRAME
+                keep = r.read(ts, schema.FLOW_IS_VALID).astype(bool) & ~r.read(ts, schema.GROUND_MASK).astype(bool)
+                label = r.read(ts, schema.SSL_DYNAMIC).astype(bool)
+                for key, m in (("all", keep), ("35m", keep & (np.abs(p[:, :2]).max(axis=1) <= 35.0))):
+                    counts[key] += [(label & truth & m).sum(), (label & ~truth & m).sum(), (~label & truth & m).sum()]
+    out = {"sweeps": int(sum(s.sweeps for s in summaries)),
+           "seconds_per_sweep": (sum(s.seconds for s in done) / max(1, sum(s.sweeps for s in done))) if done else None,
+           "wall_s": wall, "clusters": int(sum(s.clusters for s in done)),
+           "dynamic_share": float(sum(s.dynamic_points for s in done) / max(1, sum(s.points for s in done)))}
+    for key, (tp, fp, fn) in counts.items():
+        sfx = "" if key == "all" else "_35m"
+        out[f"precision{sfx}"] = float(tp / max(1, tp + fp))
+        out[f"recall{sfx}"] = float(tp / max(1, tp + fn))
+    return out
+
+
+def _config(name: str, out: Path, seed: int, extra: list[str] | None = None):
+    from deltaflow.train.config import load_run_config
+
+    preset, overrides = VARIANTS[name]
+    return load_run_config(preset, overrides + ["data.val=null", f"train.seed={seed}", f"train.output_dir={out / 'runs'}",
+                                                f"train.run_name={name}", "train.progress_bar=false",
+                                                "train.max_epochs=1000", *(extra or [])])
+
+
+def calibrate(name: str, out: Path, seed: int, steps: int) -> dict:
+    """Child process: median seconds per training step (loading, forward, loss, backward, Adam)."""
+    import lightning as L
+
+    from deltaflow.data.dataset import SceneFlowDataset, collate
+    from deltaflow.train.module import SceneFlowModule
+
+    cfg = _config(name, out, seed)
+    L.seed_everything(seed, verbose=False)
+    module = SceneFlowModule(cfg.to_dict())
+    ssl = cfg.data.train_index == "ssl"
+    ds = SceneFlowDataset(out / "h5" / "train", cfg.model.num_frames, index=cfg.data.train_index, self_supervised=ssl)
+    loader = torch.utils.data.DataLoader(ds, batch_size=cfg.data.batch_size, shuffle=True,
+                                         generator=torch.Generator().manual_seed(seed), collate_fn=collate)
+    opt = torch.optim.Adam(module.parameters(), lr=1e-4)
+    module.train()
+    times, it = [], iter(loader)
+    for _ in range(steps + 2):
+        t = time.perf_counter()
+        batch = next(it, None)
+        if batch is None:
+            break
+        out = module.compute_loss(module.model(batch.frames), batch)
+        opt.zero_grad()
+        out.total.backward()
+        opt.step()
+        times.append(time.perf_counter() - t)
+    return {"variant": name, "step_s": float(np.median(times[2:] or times))}
+
+
+def train_variant(name: str, out: Path, steps: int, seconds_cap: float, seed: int) -> dict:
+    from deltaflow.train.datamodule import SceneFlowDataModule
+    from deltaflow.train.run import train
+
+    cfg = _config(name, out, seed, [f"train.max_steps={steps}"])
+    dm = SceneFlowDataModule(cfg.data, out / "h5", cfg.model.num_frames, seed=seed)
+    dm.setup("fit")
+    print(f"[{name}] {steps} steps ({dm.train_batches_per_epoch()} steps/epoch), cap {seconds_cap:.0f} s", flush=True)
+    t = time.time()
+    trainer, module = train(cfg, out / "h5", datamodule=dm, max_time={"seconds": int(seconds_cap)},
+                            enable_model_summary=False)
+    wall = time.time() - t
+    torch.save({"config": cfg.to_dict(), "state_dict": module.model.state_dict()}, out / f"{name}.pt")
+    return {"variant": name, "steps": int(trainer.global_step), "steps_planned": steps, "train_s": wall,
+            "step_s_mean": wall / max(1, trainer.global_step), "peak_rss_mib": peak_rss_mib(),
+            "final_loss": float(trainer.callback_metrics.get("train/loss", math.nan))}
+
+
+def run_child(extra: list[str], args, timeout: float) -> dict | None:
+    cmd = [sys.executable, __file__, "--out", args.out, "--seed", str(args.seed),
+           "--calibrate-steps", str(args.calibrate_steps), *extra]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=REPO)
+    except subprocess.TimeoutExpired:
+        print(f"[child] {' '.join(extra)} timed out after {timeout:.0f} s", flush=True)
+        return None
+    for line in proc.stdout.splitlines():
+        if line.startswith("CHILD_RESULT "):
+            return json.loads(line[len("CHILD_RESULT "):])
+        if line.startswith("["):
+            print(line, flush=True)
+    print(f"[child] {' '.join(extra)} failed (rc {proc.returncode}):\n{proc.stderr[-2000:]}", flush=True)
+    return None
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--minutes", type=float, default=30.0, help="training budget of the three variants together")
+    ap.add_argument("--out", default=str(Path(tempfile.gettempdir()) / "deltaflow_train_selfsupervised"),
+                    help="work folder (simulated, preprocessed and labelled logs are cached there)")
+    ap.add_argument("--train-logs", type=int, default=32)
+    ap.add_argument("--frames-per-log", type=int, default=30)
+    ap.add_argument("--heldout-logs", type=int, default=2)
+    ap.add_argument("--heldout-frames", type=int, default=40)
+    ap.add_argument("--sim-preset", default="av2")
+    ap.add_argument("--steps", type=int, default=0, help="steps per variant (default: from --minutes)")
+    ap.add_argument("--eval-frames", type=int, default=40, help="held-out frames scored per variant")
+    ap.add_argument("--calibrate-steps", type=int, default=6, help="timed steps per variant")
+    ap.add_argument("--child-train", help=argparse.SUPPRESS)
+    ap.add_argument("--child-seconds", type=float, default=0.0, help=argparse.SUPPRESS)
+    ap.add_argument("--child-steps", type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument("--child-calibrate", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child_train or args.child_calibrate:
+        out = Path(args.out)
+        res = (train_variant(args.child_train, out, args.child_steps, args.child_seconds, args.seed) if args.child_train
+               else calibrate(args.child_calibrate, out, args.seed, args.calibrate_steps))
+        print("CHILD_RESULT " + json.dumps(res), flush=True)
+        return 0
+
+    tag = (f"seed{args.seed}-{args.train_logs}x{args.frames_per_log}+{args.heldout_logs}x{args.heldout_frames}"
+           f"-{args.sim_preset}")
+    out = Path(args.out) / tag
+    args.out = str(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.time()
+    cached = {split: len(list((out / "h5" / split).glob("*.h5"))) for split in ("train", "heldout")}
+    if cached == {"train": args.train_logs, "heldout": args.heldout_logs}:
+        # preprocessed logs of an earlier run (the simulator may have changed since: they are kept as made)
+        print(f"[data] reusing the preprocessed logs in {out / 'h5'}", flush=True)
+    else:
+        prepare_data(out, args.seed, args.train_logs, args.heldout_logs, args.frames_per_log, args.heldout_frames,
+                     args.sim_preset)
+    labels = label_and_score(out / "h5" / "train")
+    per_sweep = "cached" if labels["seconds_per_sweep"] is None else f"{labels['seconds_per_sweep']:.3f} s/sweep"
+    print(f"[label] {labels['sweeps']} sweeps, {per_sweep}, DUFOMap dynamic precision {labels['precision']:.3f} recall {labels['recall']:.3f} "
+          f"(within 35 m: {labels['precision_35m']:.3f} / {labels['recall_35m']:.3f}), load {os.getloadavg()}",
+          flush=True)
+
+    step_s = {}
+    for name in VARIANTS:
+        res = run_child(["--child-calibrate", name], args, timeout=900)
+        if not res:
+            raise RuntimeError(f"calibration of {name} failed")
+        step_s[name] = res["step_s"]
+    steps = args.steps or max(5, int(args.minutes * 60.0 * 0.85 / sum(step_s.values())))
+    print(f"[calibrate] s/step {json.dumps({k: round(v, 2) for k, v in step_s.items()})} → {steps} steps each",
+          flush=True)
+    training = {}
+    for name in VARIANTS:
+        cap = 2.0 * steps * step_s[name] + 60
+        res = run_child(["--child-train", name, "--child-steps", str(steps), "--child-seconds", str(cap)], args,
+                        timeout=cap + 300)
+        training[name] = res
+        if res:
+            print(f"[{name}] {res['steps']} steps in {res['train_s']:.0f} s ({res['step_s_mean']:.2f} s/step), "
+                  f"peak RSS {res['peak_rss_mib']:.0f} MiB, last loss {res['final_loss']:.4f}", flush=True)
+
+    results = {"ego_motion": evaluate(out, None, args.eval_frames)}
+    for name in VARIANTS:
+        if training.get(name):
+            results[name] = evaluate(out, name, args.eval_frames)
+    for name, r in results.items():
+        d = r["dynamic"]
+        print(f"[eval] {name:14s} three-way {r['threeway_mean']:.4f} m  dynamic mean {r['dynamic_mean']:.4f}  "
+              f"CAR {d['CAR']:.3f} OTHER {d['OTHER_VEHICLES']:.3f} PED {d['PEDESTRIAN']:.3f} "
+              f"VRU {d['WHEELED_VRU']:.3f}  ({r['frames']} frames)", flush=True)
+    summary = {name: {"threeway_mean": r["threeway_mean"], "dynamic_mean": r["dynamic_mean"], "dynamic": r["dynamic"]}
+               for name, r in results.items()}
+    ratios = {}
+    sup = summary.get("supervised_5f", {}).get("dynamic_mean")
+    for name in ("seflow_5f", "teflow_5f"):
+        if name in summary and sup:
+            ratios[f"{name}_over_supervised_dynamic"] = summary[name]["dynamic_mean"] / sup
+    summary["ratios"] = ratios
+    summary["label"] = labels
+    summary["label_seconds_per_sweep"] = labels["seconds_per_sweep"]
+    summary["dufomap_precision"] = labels["precision"]
+    summary["dufomap_recall"] = labels["recall"]
+    summary["training"] = training
+    summary["settings"] = {"seed": args.seed, "minutes": args.minutes, "steps_per_variant": steps,
+                           "train_logs": args.train_logs, "frames_per_log": args.frames_per_log,
+                           "heldout_logs": args.heldout_logs, "heldout_frames": args.heldout_frames,
+                           "eval_frames": args.eval_frames, "wall_s": time.time() - t_start,
+                           "loadavg": os.getloadavg()}
+    print(json.dumps(summary, allow_nan=True))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,153 @@
+"""One nuScenes scene → one HDF5 file: LIDAR_TOP resampled 20 → 10 Hz, labels at keyframes.
+
+Resampling (the reference's rule, by time rather than by sweep count): the scene starts at its
+first keyframe; every keyframe is kept; between keyframes a sweep is kept when it is ≥ 75 ms after
+the last kept one and ≥ 75 ms before the next keyframe, which at 20 Hz keeps every second sweep,
+0.1 s apart. A keyframe (t0) with a kept successor (t1, 0.1 s later) gets the labels of
+:mod:`deltaflow.data.nuscenes.flow`; the others have points, ground and poses only, as in the
+reference (train: 27,392 labelled of 137,575 frames). Points are moved from the LIDAR_TOP frame into
+the ego frame (``world_SE3_ego`` poses, as every deltaflow file); the ego's own roof returns are
+dropped. Labelled frames also get ``eval_mask`` = not ground (no official masks exist), so the eval
+index is every labelled keyframe. Group keys are the nuScenes timestamps in microseconds.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+import deltaflow
+from deltaflow.data import schema
+from deltaflow.data.checks import check_coordinates, sweep_timing
+from deltaflow.data.ground_fit import ground_mask, resolve_ground_method
+from deltaflow.data.h5io import LogWriter, segment_starts_attr
+from deltaflow.data.nuscenes.flow import NuScenesGTOptions, compute_flow_labels, ego_return_mask
+from deltaflow.data.nuscenes.tables import Box, NuScenesError, Sweep, read_pcd_bin, sensor_to_ego
+from deltaflow.geometry import relative_pose
+
+FRAME_RATE_HZ = 10.0
+MIN_SPACING_US = 75_000      # kept sweeps are ≥ 75 ms apart: every second one of a 20 Hz stream
+ATTR_TIMESTAMP_UNIT = "timestamp_unit"
+ATTR_SPLIT = "split"
+
+
+@dataclass
+class ScenePlan:
+    """What one scene's conversion needs (picklable: built once from the tables, sent to a worker)."""
+
+    name: str
+    split: str
+    version: str
+    sweeps: list[Sweep]                                  # every LIDAR_TOP sweep, time order
+    boxes: dict[str, list[Box]] = field(default_factory=dict)   # keyframe sample token → its boxes
+    instance_ids: dict[str, int] = field(default_factory=dict)  # instance token → 1-based id
+
+
+class ConvertResult(NamedTuple):
+    frames: int
+    points: int
+    segments: int
+    labelled: int
+
+
+def resample_10hz(timestamps_us: list[int], is_key_frame: list[bool]) -> list[int]:
+    """Positions of the sweeps kept: from the first keyframe, every keyframe, and in between the
+    sweeps ≥ 75 ms after the last kept one and ≥ 75 ms before the next keyframe."""
+    keys = [i for i, k in enumerate(is_key_frame) if k]
+    if not keys:
+        return []
+    kept = []
+    next_key = iter(keys[1:] + [None])
+    upcoming = keys[0]
+    for i in range(keys[0], len(timestamps_us)):
+        if i == upcoming:
+            kept.append(i)
+            upcoming = next(next_key)
+            continue
+        t = timestamps_us[i]
+        far_from_last = t - timestamps_us[kept[-1]] >= MIN_SPACING_US
+        far_from_next = upcoming is None or timestamps_us[upcoming] - t >= MIN_SPACING_US
+        if far_from_last and far_from_next:
+            kept.append(i)
+    return kept
+
+
+def file_attrs(plan: ScenePlan, stamps: list[int], starts: tuple[int, ...], options: NuScenesGTOptions) -> dict:
+    return {
+        schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION,
+        schema.ATTR_FRAME: "ego",
+        schema.ATTR_UNITS: "m",
+        schema.ATTR_FRAME_RATE: FRAME_RATE_HZ,
+        schema.ATTR_SOURCE: f"nuscenes-{plan.version}:{plan.name}",
+        schema.ATTR_GT_OPTIONS: options.model_dump_json(),
+        schema.ATTR_SOURCE_NUM_SWEEPS: len(plan.sweeps),
+        schema.ATTR_MEASURED_INTERVAL_S: float(np.median(np.diff(stamps)) / 1e6) if len(stamps) > 1 else 0.0,
+        schema.ATTR_HAS_EVAL_MASK: True,
+        schema.ATTR_SEGMENT_STARTS: segment_starts_attr([stamps[i] for i in starts]),
+        ATTR_TIMESTAMP_UNIT: "us",
+        ATTR_SPLIT: plan.split,
+        "deltaflow_version": deltaflow.__version__,
+    }
+
+
+def read_frame(sweep: Sweep, options: NuScenesGTOptions) -> np.ndarray:
+    """Ego-frame float32 points of a sweep, checked, the ego's own returns removed when asked."""
+    rows = read_pcd_bin(sweep.path)
+    points = sensor_to_ego(rows, sweep.ego_SE3_sensor)
+    check_coordinates(points, f"{sweep.path}", error=NuScenesError)
+    if options.remove_ego_returns:
+        points = points[~ego_return_mask(points, sweep.ego_SE3_sensor)]
+    if len(points) == 0:
+        raise NuScenesError(f"{sweep.path}: no points (after removing the ego's own returns)")
+    return points
+
+
+def convert_scene(plan: ScenePlan, out_path: str | Path, options: NuScenesGTOptions | None = None,
+                  on_frame: Callable[[], None] | None = None) -> ConvertResult:
+    """Write ``out_path`` for one scene; raises NuScenesError (nothing written) on bad input."""
+    options = options or NuScenesGTOptions()
+    method = resolve_ground_method(options.ground)
+    where = f"scene {plan.name}"
+    all_stamps = [s.timestamp_us for s in plan.sweeps]
+    sweep_timing(all_stamps, lambda i: str(plan.sweeps[i].path), lambda dt: f"{dt / 1000:.1f} ms", where,
+                 error=NuScenesError)   # duplicated or disordered sweeps are errors
+    kept = resample_10hz(all_stamps, [s.is_key_frame for s in plan.sweeps])
+    if len(kept) < 2:
+        raise NuScenesError(f"{where}: {len(kept)} sweep(s) from its first keyframe on: no frame pair")
+    sweeps = [plan.sweeps[i] for i in kept]
+    stamps = [s.timestamp_us for s in sweeps]
+    timing = sweep_timing(stamps, lambda i: str(sweeps[i].path), lambda dt: f"{dt / 1000:.1f} ms", where,
+                          error=NuScenesError)
+    for s in sweeps:                                 # fail before writing anything
+        if not s.path.is_file():
+            raise NuScenesError(f"{s.path}: missing LIDAR_TOP point file (sample_data {s.token} of {where})")
+    frames = points_total = labelled = 0
+    with LogWriter(out_path, file_attrs(plan, stamps, timing.starts, options)) as writer:
+        points = read_frame(sweeps[0], options)
+        for i, sweep in enumerate(sweeps):
+            nxt = read_frame(sweeps[i + 1], options) if timing.has_successor(i) else None
+            ground, _ = ground_mask(points, method, options.ground_threshold_m)
+            arrays = {schema.LIDAR: points, schema.GROUND_MASK: ground, schema.POSE: sweep.world_SE3_ego}
+            if nxt is not None and sweep.is_key_frame:
+                nxt_sweep = sweeps[i + 1]
+                labels = compute_flow_labels(points, sweep.world_SE3_ego, nxt_sweep.world_SE3_ego, sweep.timestamp_us,
+                                             nxt_sweep.timestamp_us, plan.boxes.get(sweep.sample_token, []),
+                                             plan.instance_ids, options)
+                arrays.update({
+                    schema.FLOW: labels["flow"], schema.FLOW_IS_VALID: labels["is_valid"],
+                    schema.FLOW_CATEGORY: labels["category"], schema.FLOW_INSTANCE: labels["instance"],
+                    schema.EGO_MOTION: relative_pose(nxt_sweep.world_SE3_ego, sweep.world_SE3_ego),
+                    schema.EVAL_MASK: ~ground,
+                })
+                labelled += 1
+            writer.add_frame(sweep.timestamp_us, arrays)
+            frames += 1
+            points_total += len(points)
+            if on_frame is not None:
+                on_frame()
+            if nxt is None and i + 1 < len(sweeps):
+                nxt = read_frame(sweeps[i + 1], options)     # the first frame of the next segment
+            points = nxt
+    return ConvertResult(frames, points_total, timing.num_segments, labelled)

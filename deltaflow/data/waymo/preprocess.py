@@ -1,0 +1,156 @@
+"""A folder of Waymo segments (``*.tfrecord``, or a v2 Parquet root) → one HDF5 per segment: processes,
+resume, progress, summary.
+
+Like the AV2 path (:mod:`deltaflow.data.preprocess`): a finished file with the same options is skipped,
+each file is written atomically, a bad segment is reported in one line and the others go on.
+"""
+from __future__ import annotations
+
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+
+from tqdm import tqdm
+
+from deltaflow.data import schema
+from deltaflow.data.h5io import H5FormatError, open_log
+from deltaflow.data.index import write_index_files
+from deltaflow.data import preprocess as av2_preprocess
+from deltaflow.data.preprocess import (PreprocessSummary, _drain, _init_worker, _InlineProgress, _pool_context,
+                                       _remove_stale_temps)
+from deltaflow.data.waymo.convert import TFRecordSegment, WaymoOptions, convert_segment
+from deltaflow.data.waymo.tfrecord import count_records
+from deltaflow.data.waymo.v2 import ParquetSegment, is_v2_root, list_v2_segments
+
+
+def list_segments(raw_dir: str | Path) -> list:
+    """The segments of ``raw_dir``: ``*.tfrecord`` files (v1.4), or a v2 root (``lidar/<context>.parquet`` …),
+    or one .tfrecord file."""
+    raw_dir = Path(raw_dir)
+    if raw_dir.is_file() and raw_dir.suffix == ".tfrecord":
+        return [TFRecordSegment(raw_dir)]
+    if not raw_dir.is_dir():
+        raise FileNotFoundError(f"{raw_dir}: not found (expected a folder of Waymo segment .tfrecord files or a "
+                                f"v2 root with lidar/*.parquet)")
+    if is_v2_root(raw_dir):
+        return list_v2_segments(raw_dir)
+    segs = sorted(p for p in raw_dir.glob("*.tfrecord") if not p.name.startswith("."))
+    if not segs:
+        raise FileNotFoundError(f"{raw_dir}: no *.tfrecord files (Waymo Open v1.4 scene-flow segments) and no "
+                                f"v2 lidar/*.parquet")
+    return [TFRecordSegment(p) for p in segs]
+
+
+def _spec(seg) -> tuple:
+    """A picklable description of a segment for the worker processes."""
+    return ("v2", str(seg.root), seg.name) if isinstance(seg, ParquetSegment) else ("v1", str(seg.path))
+
+
+def _open(spec: tuple):
+    return ParquetSegment(spec[1], spec[2]) if spec[0] == "v2" else TFRecordSegment(spec[1])
+
+
+def _is_complete(out_path: Path, options: WaymoOptions) -> bool:
+    if not out_path.is_file():
+        return False
+    try:
+        with open_log(out_path, warn_reference_frame=False) as r:
+            a = r.attrs
+            return (not r.is_reference_layout and int(a[schema.ATTR_SCHEMA_VERSION]) == schema.SCHEMA_VERSION
+                    and WaymoOptions.model_validate_json(a[schema.ATTR_GT_OPTIONS]) == options
+                    and int(a[schema.ATTR_SOURCE_NUM_SWEEPS]) == len(r.timestamps))
+    except (H5FormatError, KeyError, ValueError, OSError):
+        return False
+
+
+def _run_segment(spec: tuple, out_path: str, options_json: str, maps_dir: str | None, compression: str | None):
+    """(name, frames, points, segments, ground, error or None); never raises for a bad segment."""
+    _remove_stale_temps(Path(out_path))
+    q = av2_preprocess._progress_queue        # set in pool workers (and inline) by the AV2 path's helpers
+    seg = _open(spec)
+    try:
+        r = convert_segment(seg, out_path, WaymoOptions.model_validate_json(options_json), maps_dir,
+                            on_frame=(lambda: q.put(1)) if q is not None else None, compression=compression)
+        return seg.name, r.frames, r.points, r.segments, r.ground, None
+    except Exception as err:  # reported per segment; the run goes on
+        msg = " ".join(str(err).split())
+        if seg.where not in msg and seg.name not in msg:
+            msg = f"{seg.where}: {type(err).__name__}: {msg}"
+        if Path(out_path).is_file():
+            Path(out_path).unlink()
+            msg += f" (removed its earlier output {out_path})"
+        return seg.name, 0, 0, 0, "", msg
+
+
+def preprocess_waymo(raw_dir: str | Path, out_dir: str | Path, workers: int = 1, options: WaymoOptions | None = None,
+                     maps_dir: str | Path | None = None, overwrite: bool = False, progress: bool = True,
+                     compression: str | None = None) -> PreprocessSummary:
+    """``raw_dir/*.tfrecord`` (or the v2 root's segments) → ``out_dir/<segment>.h5`` and the index pickles.
+    ``maps_dir`` (default ``raw_dir/maps`` when present) holds ZeroFlow-layout ground rasters per segment
+    (named by the .tfrecord file's stem, or the v2 context name)."""
+    t0 = time.perf_counter()
+    options = options or WaymoOptions()
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    segs = list_segments(raw_dir)
+    root = Path(raw_dir) if Path(raw_dir).is_dir() else Path(raw_dir).parent
+    if maps_dir is None and (root / "maps").is_dir():
+        maps_dir = root / "maps"
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = PreprocessSummary(logs_total=len(segs))
+    todo = []
+    for seg in segs:
+        out_path = out_dir / f"{seg.name}.h5"
+        if not overwrite and _is_complete(out_path, options):
+            summary.logs_skipped.append(seg.name)
+        else:
+            todo.append((_spec(seg), str(out_path)))
+    args = (options.model_dump_json(), None if maps_dir is None else str(maps_dir), compression)
+    bar = tqdm(total=len(todo), desc="segments", unit="segment", disable=not progress, position=0)
+    frame_bar = tqdm(total=sum(count_records(s[1]) for s, _ in todo if s[0] == "v1") or None, desc="frames",
+                     unit="frame",
+                     disable=not progress, position=1)
+    grounds = set()
+
+    def record(res) -> None:
+        name, frames, points, segments, ground, err = res
+        if err is None:
+            summary.logs_written.append(name)
+            summary.frames += frames
+            summary.points += points
+            grounds.add(ground)
+            if segments > 1:
+                summary.segments[name] = segments
+        else:
+            summary.logs_failed[name] = err
+            tqdm.write(f"error: {err}")
+        bar.update(1)
+
+    try:
+        if workers == 1 or len(todo) <= 1:
+            for seg, out_path in todo:
+                av2_preprocess._progress_queue = _InlineProgress(frame_bar)
+                try:
+                    record(_run_segment(seg, out_path, *args))
+                finally:
+                    av2_preprocess._progress_queue = None
+        else:
+            ctx = _pool_context()
+            q = ctx.Queue()
+            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
+                                     initializer=_init_worker, initargs=(q,)) as pool:
+                pending = {pool.submit(_run_segment, s, o, *args) for s, o in todo}
+                while pending:
+                    done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                    _drain(q, frame_bar)
+                    for fut in done:
+                        record(fut.result())
+                _drain(q, frame_bar)
+    finally:
+        bar.close()
+        frame_bar.close()
+    summary.index_counts = write_index_files(out_dir)
+    summary.seconds = time.perf_counter() - t0
+    summary.ground = ", ".join(sorted(grounds))  # type: ignore[attr-defined]
+    return summary

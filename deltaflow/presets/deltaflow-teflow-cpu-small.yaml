@@ -1,0 +1,40 @@
+# The small CPU ΔFlow (deltaflow-cpu-small) trained self-supervised with TeFlow's loss (SPEC §8), for own
+# unlabelled logs: `deltaflow preprocess folder|rosbag … DIR/train/ --self-supervised` (or `deltaflow label
+# DIR/train`), then `deltaflow train --preset deltaflow-teflow-cpu-small --data DIR [--init CKPT]`.
+# No ground-truth flow is read. data.val is off (own logs rarely have labels); data.val=val validates
+# on labelled logs there. Loss weights as in deltaflow-teflow-av2; schedule as deltaflow-cpu-small.
+model:
+  name: deltaflow
+  voxel_size: [0.2, 0.2, 0.2]
+  point_cloud_range: [-38.4, -38.4, -3.2, 38.4, 38.4, 3.2]
+  num_frames: 5
+  decay_factor: 0.4
+  planes: [16, 16, 32, 32, 64, 64, 32, 32, 16, 16]
+  num_layer: [1, 1, 1, 1, 1, 1, 1, 1, 1]
+  decoder: mlp
+data:
+  train: train
+  val: null
+  train_index: ssl
+  batch_size: 2
+  val_batch_size: 2
+  num_workers: 1
+  augment:
+    height_offset_p: 0.8
+    height_offset_range_m: [0.5, 2.0]
+    flip_x_p: 0.2
+    flip_y_p: 0.2
+train:
+  loss:
+    name: teflow
+  optimizer: adam
+  lr: 0.002
+  min_lr: 0.0002
+  lr_schedule: cosine
+  warmup_epochs: 0.5
+  max_epochs: 10
+  gradient_clip: 5.0
+  accelerator: cpu
+  devices: 1
+  save_top_k: 2
+  log_every_n_steps: 5

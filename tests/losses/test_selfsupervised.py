@@ -1,0 +1,175 @@
+"""SeFlow / TeFlow losses on tiny clouds with hand-computed values (deltaflow/losses/{chamfer,seflow,teflow}.py)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from deltaflow.data.batch import FlowPrediction, Frames, SceneFlowBatch
+from deltaflow.losses import build_loss
+from deltaflow.losses.chamfer import chamfer, nearest
+from deltaflow.losses.config import LossConfig, SelfSupervisedLossConfig
+from deltaflow.losses.selfsupervised import SelfSupervisedLoss, split_samples
+from deltaflow.losses.seflow import max_motion_cluster_term, static_term
+from deltaflow.losses.teflow import consensus_motion
+
+T = torch.tensor
+
+
+def test_nearest_and_chamfer_by_hand():
+    src = T([[0.0, 0, 0], [1.0, 0, 0]])
+    tgt = T([[0.0, 0, 0.5]])
+    assert nearest(src, tgt).tolist() == [0, 0] and nearest(tgt, src).tolist() == [0]
+    # squared: forward (0.25 + 1.25) / 2, backward 0.25
+    assert chamfer(src, tgt, cap_m=None).item() == pytest.approx(0.75 + 0.25)
+    # cap 1 m: the 1.118 m pair is left out of the forward mean
+    assert chamfer(src, tgt, cap_m=1.0).item() == pytest.approx(0.25 + 0.25)
+    # distances, not squared
+    assert chamfer(src, tgt, cap_m=None, squared=False).item() == pytest.approx((0.5 + math.sqrt(1.25)) / 2 + 0.5)
+    # everything beyond the cap, or an empty cloud: 0, still differentiable
+    far = chamfer(src, tgt + 10.0, cap_m=2.0)
+    assert far.item() == 0.0
+    assert chamfer(src[:0], tgt).item() == 0.0
+
+
+def test_chamfer_gradient_moves_points_onto_the_target():
+    src = T([[0.0, 0, 0]], requires_grad=True)
+    tgt = T([[1.0, 0, 0]])
+    chamfer(src, tgt, cap_m=None).backward()
+    # d/dx of (x − 1)² taken twice (both directions) at x = 0: −4
+    assert src.grad.tolist() == [[-4.0, 0.0, 0.0]]
+    z = T([[1.0, 0, 0]], requires_grad=True)
+    chamfer(z, tgt, cap_m=None, squared=False).backward()
+    assert torch.isfinite(z.grad).all()          # coincident points: finite gradient
+
+
+def test_static_term_and_max_motion_cluster_term():
+    res = T([[3.0, 4, 0], [1.0, 0, 0], [0.0, 0, 0]])
+    assert static_term(res, T([False, True, False])).item() == pytest.approx((5.0 + 0.0) / 2)
+    assert static_term(res, T([True, True, True])).item() == 0.0
+    # a 3-point cluster at x = 0, 1, 2 moved by +2 in x: its P_t points are at 2, 3, 4. With ΔF = 0,
+    # each point's nearest P_t point gives motions 2, 1, 0 (x 0→2, 1→2, 2→2): the largest, 2, is the target
+    q = T([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0], [9.0, 9, 9]])
+    tgt = T([[2.0, 0, 0], [3.0, 0, 0], [4.0, 0, 0]])
+    r = torch.zeros(4, 3)
+    cl = T([1, 1, 1, 0])
+    assert max_motion_cluster_term(q, r, cl, tgt).item() == pytest.approx(2.0)
+    r2 = torch.zeros(4, 3)
+    r2[:3, 0] = 2.0                               # the right motion: 0
+    assert max_motion_cluster_term(q, r2, cl, tgt).item() == pytest.approx(0.0)
+    assert max_motion_cluster_term(q, r, torch.zeros(4, dtype=torch.int64), tgt).item() == 0.0
+
+
+def _batch(frames_pts, poses, dynamic, cluster, timestamps, ground=None):
+    """One sample; frames oldest → newest, P_{t−1} = frames[-2]."""
+    pts = [T(p, dtype=torch.float32).reshape(-1, 3) for p in frames_pts]
+    offsets = [T([0, len(p)]) for p in pts]
+    frames = Frames(points=pts, offsets=offsets, poses=T(np.stack(poses)[None], dtype=torch.float64),
+                    ground_mask=ground or [torch.zeros(len(p), dtype=torch.bool) for p in pts],
+                    dynamic=[T(d, dtype=torch.bool) for d in dynamic], cluster=[T(c, dtype=torch.int64) for c in cluster])
+    return SceneFlowBatch(frames=frames, labels=None, log_ids=["x"], timestamps=T([timestamps]), frame_interval_s=0.1)
+
+
+def _pred(batch, residual):
+    f = batch.frames
+    p = f.points[-2].double()
+    Tm = torch.linalg.inv(f.poses[0, -1]) @ f.poses[0, -2]
+    ego = (p @ Tm[:3, :3].T + Tm[:3, 3] - p).float()
+    residual = T(residual, dtype=torch.float32).reshape(-1, 3).requires_grad_(True)
+    return FlowPrediction(flow_total=ego + residual, flow_ego=ego, flow_residual=residual, offsets=f.offsets[-2],
+                          in_range=torch.ones(len(p), dtype=torch.bool), num_delta_voxels=0)
+
+
+def _pose(x):
+    P = np.eye(4)
+    P[0, 3] = x
+    return P
+
+
+def test_split_samples_moves_frames_into_the_latest_ego_frame_and_drops_clamped_history():
+    # the ego drives +1 m per frame; a static point at world x = 5 is seen at 5 − x_ego in each frame
+    hist, prev, cur = [[3.0, 0, 0]], [[4.0, 0, 0]], [[3.0, 0, 0]]
+    b = _batch([hist, hist, prev, cur], [_pose(2), _pose(2), _pose(1), _pose(2)],
+               [[0], [0], [0], [0]], [[0], [0], [0], [0]], [8, 8, 9, 10])
+    s = split_samples(_pred(b, [[0.0, 0, 0]]), b)[0]
+    assert s.source.tolist() == [[3.0, 0.0, 0.0]] and s.next.points.tolist() == [[3.0, 0.0, 0.0]]
+    assert s.next.offset == 1.0
+    assert len(s.history) == 1 and s.history[0].offset == -1.0        # the repeated frame 8 counts once
+    assert s.history[0].points.tolist() == [[3.0, 0.0, 0.0]]
+
+
+def test_seflow_loss_is_zero_for_the_true_motion_and_hand_valued_for_zero_flow():
+    # two static points and a dynamic 1-point "cluster"... of 2 points moving +0.5 m in x
+    prev = [[0.0, 0, 0], [0.0, 5, 0], [10.0, 0, 0], [10.0, 0.2, 0]]
+    cur = [[0.0, 0, 0], [0.0, 5, 0], [10.5, 0, 0], [10.5, 0.2, 0]]
+    dyn = [[0, 0, 1, 1], [0, 0, 1, 1]]
+    cl = [[0, 0, 1, 1], [0, 0, 1, 1]]
+    b = _batch([prev, cur], [np.eye(4), np.eye(4)], dyn, cl, [0, 1])
+    loss = build_loss({"name": "seflow"})
+    assert isinstance(loss, SelfSupervisedLoss)
+    good = loss(_pred(b, [[0, 0, 0], [0, 0, 0], [0.5, 0, 0], [0.5, 0, 0]]), b)
+    assert good.total.item() == pytest.approx(0.0, abs=1e-10) and set(good.terms) == {
+        "chamfer", "dynamic_chamfer", "static", "cluster"}
+    zero = loss(_pred(b, np.zeros((4, 3))), b)
+    t = {k: v.item() for k, v in zero.terms.items()}
+    # chamfer: forward mean of squared NN distances (0, 0, 0.25, 0.25) / 4, backward the same
+    assert t["chamfer"] == pytest.approx(0.125 + 0.125)
+    assert t["dynamic_chamfer"] == pytest.approx(0.25 + 0.25)
+    assert t["static"] == 0.0
+    assert t["cluster"] == pytest.approx(0.5)             # NN motion 0.5 for both points
+    # weights scale the terms
+    w = build_loss({"name": "seflow", "self_supervised": {"chamfer_weight": 2.0, "cluster_weight": 0.0}})
+    t2 = w(_pred(b, np.zeros((4, 3))), b).terms
+    assert t2["chamfer"].item() == pytest.approx(0.5) and t2["cluster"].item() == 0.0
+
+
+def test_teflow_multi_frame_chamfer_uses_history_at_constant_velocity():
+    # one dynamic point moving +0.5 m per frame, seen in 3 frames
+    b = _batch([[[-0.5, 0, 0]], [[0.0, 0, 0]], [[0.5, 0, 0]]], [np.eye(4)] * 3,
+               [[1], [1], [1]], [[0], [0], [0]], [0, 1, 2])
+    loss = build_loss({"name": "teflow"})
+    good = loss(_pred(b, [[0.5, 0, 0]]), b)
+    assert good.terms["chamfer"].item() == pytest.approx(0.0)
+    zero = loss(_pred(b, [[0.0, 0, 0]]), b).terms
+    # forward 0.25 + 0.25; history P_{t−2} at −0.5: 0.25 + 0.25, weighted 0.5
+    assert zero["chamfer"].item() == pytest.approx(0.5 + 0.5 * 0.5)
+    assert zero["static"].item() == 0.0 and zero["temporal_cluster"].item() == 0.0   # no cluster
+
+
+def test_teflow_consensus_motion_finds_a_rigid_motion_seen_over_frames():
+    rng = np.random.default_rng(1)
+    cluster = rng.uniform([0, 0, 0], [4, 2, 2], (40, 3))
+    v = np.array([0.2, -0.1, 0.0])
+    frames = [(cluster + k * v, k) for k in (1.0, -1.0, -2.0)]
+    cfg = SelfSupervisedLossConfig()
+    out = consensus_motion(cluster, frames, np.zeros(3), cfg, np.random.default_rng(0))
+    assert np.allclose(out, v, atol=1e-9)
+    assert np.allclose(consensus_motion(cluster, [], np.zeros(3), cfg, np.random.default_rng(0)), 0.0)
+
+
+def test_teflow_temporal_cluster_term_pulls_a_cluster_to_its_motion():
+    rng = np.random.default_rng(2)
+    c = rng.uniform([10, 0, 0], [14, 2, 2], (30, 3))
+    v = np.array([0.3, 0.0, 0.0])
+    static = np.array([[0.0, -5, 0], [1.0, -5, 0]])
+    fr = [np.concatenate([c + k * v, static]) for k in (-2, -1, 0, 1)]
+    dyn = [[1] * 30 + [0, 0]] * 4
+    cl = [[1] * 30 + [0, 0]] * 4
+    b = _batch(fr, [np.eye(4)] * 4, dyn, cl, [0, 1, 2, 3])
+    loss = build_loss({"name": "teflow"})
+    true_res = np.concatenate([np.tile(v, (30, 1)), np.zeros((2, 3))])
+    assert loss(_pred(b, true_res), b).terms["temporal_cluster"].item() == pytest.approx(0.0, abs=1e-6)
+    out = loss(_pred(b, np.zeros((32, 3))), b)
+    assert out.terms["temporal_cluster"].item() == pytest.approx(0.3, abs=1e-6)
+    out.total.backward()
+
+
+def test_self_supervised_loss_refuses_batches_without_labels_and_supervised_names():
+    b = _batch([[[0.0, 0, 0]], [[0.0, 0, 0]]], [np.eye(4)] * 2, [[0], [0]], [[0], [0]], [0, 1])
+    b.frames.dynamic = None
+    with pytest.raises(ValueError, match="deltaflow label"):
+        build_loss({"name": "seflow"})(_pred(b, [[0.0, 0, 0]]), b)
+    with pytest.raises(ValueError, match="seflow or teflow"):
+        SelfSupervisedLoss(LossConfig(name="deltaflow"))
