@@ -14,10 +14,7 @@
 """
 from __future__ import annotations
 
-import multiprocessing as mp
-import queue
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,6 +26,7 @@ from deltaflow.data.av2.convert import NOMINAL_FRAME_RATE_HZ, convert_log
 from deltaflow.data.av2.flow import GTOptions
 from deltaflow.data.h5io import H5FormatError, open_log
 from deltaflow.data.index import write_index_files
+from deltaflow.data.worker_pool import failure_message, frame_callback, run_jobs
 
 
 @dataclass
@@ -117,23 +115,6 @@ def _num_segments(out_path: Path) -> int:
 
 
 # --- worker side -------------------------------------------------------------------------------
-_progress_queue = None
-
-
-def _init_worker(q) -> None:
-    global _progress_queue
-    _progress_queue = q
-
-
-def _pool_context():
-    """Workers never fork the caller (it may hold threads or open HDF5 files). A fork server, started
-    once with this module imported, forks clean workers cheaply; elsewhere workers are spawned."""
-    if "forkserver" in mp.get_all_start_methods():
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload([__name__])
-        return ctx
-    return mp.get_context("spawn")
-
 
 def _remove_stale_temps(out_path: Path) -> None:
     for stale in stale_temporaries(out_path):
@@ -143,23 +124,16 @@ def _remove_stale_temps(out_path: Path) -> None:
 def _run_log(log_dir: str, out_path: str, options_json: str, eval_masks_dir: str | None, frame_rate_hz: float,
              compression: str | None):
     """(log_id, frames, points, segments, error or None); never raises for a bad log."""
-    q = _progress_queue
     log_id = Path(log_dir).name
     _remove_stale_temps(Path(out_path))
     try:
         result = convert_log(
             log_dir, out_path, GTOptions.model_validate_json(options_json), eval_masks_dir, frame_rate_hz,
-            on_frame=(lambda: q.put(1)) if q is not None else None, compression=compression,
+            on_frame=frame_callback(), compression=compression,
         )
         return log_id, result.frames, result.points, result.segments, None
     except Exception as err:  # reported per log; the run goes on
-        msg = " ".join(str(err).split())  # one line, whatever raised
-        if log_id not in msg:
-            msg = f"log {log_id} ({log_dir}): {type(err).__name__}: {msg}"
-        if Path(out_path).is_file():  # an earlier result of this log: no longer what the raw log gives
-            Path(out_path).unlink()
-            msg += f" (removed its earlier output {out_path})"
-        return log_id, 0, 0, 0, msg
+        return log_id, 0, 0, 0, failure_message(err, log_id, f"log {log_id} ({log_dir})", out_path)
 
 
 def preprocess_av2(
@@ -222,24 +196,7 @@ def preprocess_av2(
         log_bar.update(1)
 
     try:
-        if workers == 1 or len(todo) <= 1:
-            global _progress_queue
-            for log_dir, out_path in todo:
-                _progress_queue = _InlineProgress(frame_bar)
-                record(_run_log(log_dir, out_path, *args))
-                _progress_queue = None
-        else:
-            ctx = _pool_context()
-            q = ctx.Queue()
-            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                                     initializer=_init_worker, initargs=(q,)) as pool:
-                pending = {pool.submit(_run_log, d, o, *args) for d, o in todo}
-                while pending:
-                    done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                    _drain(q, frame_bar)
-                    for fut in done:
-                        record(fut.result())
-                _drain(q, frame_bar)
+        run_jobs(_run_log, [(d, o, *args) for d, o in todo], workers, frame_bar, record)
     finally:
         log_bar.close()
         frame_bar.close()
@@ -247,19 +204,3 @@ def preprocess_av2(
         summary.index_counts = write_index_files(out_dir)
     summary.seconds = time.perf_counter() - t_start
     return summary
-
-
-class _InlineProgress:
-    def __init__(self, bar):
-        self.bar = bar
-
-    def put(self, k: int) -> None:
-        self.bar.update(k)
-
-
-def _drain(q, bar) -> None:
-    while True:
-        try:
-            bar.update(q.get_nowait())
-        except (queue.Empty, EOFError, OSError):
-            return

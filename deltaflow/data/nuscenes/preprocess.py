@@ -7,10 +7,8 @@ the other scenes go on; a missing table or a wrong version stops the run with on
 """
 from __future__ import annotations
 
-import queue
 import time
 from dataclasses import dataclass, field
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 from tqdm import tqdm
@@ -23,7 +21,8 @@ from deltaflow.data.nuscenes.convert import ScenePlan, convert_scene
 from deltaflow.data.nuscenes.flow import NuScenesGTOptions
 from deltaflow.data.nuscenes.splits import SPLITS, split_of
 from deltaflow.data.nuscenes.tables import NuScenesTables
-from deltaflow.data.preprocess import PreprocessSummary, _pool_context
+from deltaflow.data.preprocess import PreprocessSummary
+from deltaflow.data.worker_pool import failure_message, frame_callback, run_jobs
 
 
 def scene_plans(tables: NuScenesTables, splits: tuple[str, ...]) -> tuple[list[ScenePlan], list[str]]:
@@ -59,32 +58,16 @@ def is_complete(out_path: Path, plan: ScenePlan, options: NuScenesGTOptions) -> 
         return False
 
 
-_progress = None
-
-
-def _init_worker(q) -> None:
-    global _progress
-    _progress = q
-
-
 def _run_scene(plan: ScenePlan, out_path: str, options_json: str):
     """(scene, frames, points, segments, seconds, error or None); never raises for a bad scene."""
     t0 = time.perf_counter()
     for stale in stale_temporaries(Path(out_path)):
         stale.unlink(missing_ok=True)
-    q = _progress
     try:
-        r = convert_scene(plan, out_path, NuScenesGTOptions.model_validate_json(options_json),
-                          on_frame=(lambda: q.put(1)) if q is not None else None)
+        r = convert_scene(plan, out_path, NuScenesGTOptions.model_validate_json(options_json), on_frame=frame_callback())
         return plan.name, r.frames, r.points, r.segments, time.perf_counter() - t0, None
     except Exception as err:  # reported per scene; the run goes on
-        msg = " ".join(str(err).split())
-        if plan.name not in msg:
-            msg = f"scene {plan.name}: {type(err).__name__}: {msg}"
-        if Path(out_path).is_file():
-            Path(out_path).unlink()
-            msg += f" (removed its earlier output {out_path})"
-        return plan.name, 0, 0, 0, time.perf_counter() - t0, msg
+        return plan.name, 0, 0, 0, time.perf_counter() - t0, failure_message(err, plan.name, f"scene {plan.name}", out_path)
 
 
 @dataclass
@@ -146,25 +129,8 @@ def preprocess_nuscenes(dataroot: str | Path, out_dir: str | Path, version: str,
             tqdm.write(f"error: {err}")
         log_bar.update(1)
 
-    global _progress
     try:
-        if workers == 1 or len(todo) <= 1:
-            for plan, out_path in todo:
-                _progress = _Bar(frame_bar)
-                record(_run_scene(plan, out_path, options.model_dump_json()))
-                _progress = None
-        else:
-            ctx = _pool_context()
-            q = ctx.Queue()
-            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                                     initializer=_init_worker, initargs=(q,)) as pool:
-                pending = {pool.submit(_run_scene, p, o, options.model_dump_json()) for p, o in todo}
-                while pending:
-                    done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                    _drain(q, frame_bar)
-                    for fut in done:
-                        record(fut.result())
-                _drain(q, frame_bar)
+        run_jobs(_run_scene, [(plan, o, options.model_dump_json()) for plan, o in todo], workers, frame_bar, record)
     finally:
         log_bar.close()
         frame_bar.close()
@@ -174,19 +140,3 @@ def preprocess_nuscenes(dataroot: str | Path, out_dir: str | Path, version: str,
             summary.index_counts.update({f"{s} {k}": v for k, v in counts.items()})
     summary.seconds = time.perf_counter() - t_start
     return summary
-
-
-class _Bar:
-    def __init__(self, bar):
-        self.bar = bar
-
-    def put(self, k: int) -> None:
-        self.bar.update(k)
-
-
-def _drain(q, bar) -> None:
-    while True:
-        try:
-            bar.update(q.get_nowait())
-        except (queue.Empty, EOFError, OSError):
-            return

@@ -7,7 +7,6 @@ each file is written atomically, a bad segment is reported in one line and the o
 from __future__ import annotations
 
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 from tqdm import tqdm
@@ -15,9 +14,8 @@ from tqdm import tqdm
 from deltaflow.data import schema
 from deltaflow.data.h5io import H5FormatError, open_log
 from deltaflow.data.index import write_index_files
-from deltaflow.data import preprocess as av2_preprocess
-from deltaflow.data.preprocess import (PreprocessSummary, _drain, _init_worker, _InlineProgress, _pool_context,
-                                       _remove_stale_temps)
+from deltaflow.data.preprocess import PreprocessSummary, _remove_stale_temps
+from deltaflow.data.worker_pool import failure_message, frame_callback, run_jobs
 from deltaflow.data.waymo.convert import TFRecordSegment, WaymoOptions, convert_segment
 from deltaflow.data.waymo.tfrecord import count_records
 from deltaflow.data.waymo.v2 import ParquetSegment, is_v2_root, list_v2_segments
@@ -66,20 +64,13 @@ def _is_complete(out_path: Path, options: WaymoOptions) -> bool:
 def _run_segment(spec: tuple, out_path: str, options_json: str, maps_dir: str | None, compression: str | None):
     """(name, frames, points, segments, ground, error or None); never raises for a bad segment."""
     _remove_stale_temps(Path(out_path))
-    q = av2_preprocess._progress_queue        # set in pool workers (and inline) by the AV2 path's helpers
     seg = _open(spec)
     try:
         r = convert_segment(seg, out_path, WaymoOptions.model_validate_json(options_json), maps_dir,
-                            on_frame=(lambda: q.put(1)) if q is not None else None, compression=compression)
+                            on_frame=frame_callback(), compression=compression)
         return seg.name, r.frames, r.points, r.segments, r.ground, None
     except Exception as err:  # reported per segment; the run goes on
-        msg = " ".join(str(err).split())
-        if seg.where not in msg and seg.name not in msg:
-            msg = f"{seg.where}: {type(err).__name__}: {msg}"
-        if Path(out_path).is_file():
-            Path(out_path).unlink()
-            msg += f" (removed its earlier output {out_path})"
-        return seg.name, 0, 0, 0, "", msg
+        return seg.name, 0, 0, 0, "", failure_message(err, seg.name, seg.where, out_path)
 
 
 def preprocess_waymo(raw_dir: str | Path, out_dir: str | Path, workers: int = 1, options: WaymoOptions | None = None,
@@ -128,25 +119,7 @@ def preprocess_waymo(raw_dir: str | Path, out_dir: str | Path, workers: int = 1,
         bar.update(1)
 
     try:
-        if workers == 1 or len(todo) <= 1:
-            for seg, out_path in todo:
-                av2_preprocess._progress_queue = _InlineProgress(frame_bar)
-                try:
-                    record(_run_segment(seg, out_path, *args))
-                finally:
-                    av2_preprocess._progress_queue = None
-        else:
-            ctx = _pool_context()
-            q = ctx.Queue()
-            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                                     initializer=_init_worker, initargs=(q,)) as pool:
-                pending = {pool.submit(_run_segment, s, o, *args) for s, o in todo}
-                while pending:
-                    done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                    _drain(q, frame_bar)
-                    for fut in done:
-                        record(fut.result())
-                _drain(q, frame_bar)
+        run_jobs(_run_segment, [(sp, o, *args) for sp, o in todo], workers, frame_bar, record)
     finally:
         bar.close()
         frame_bar.close()
