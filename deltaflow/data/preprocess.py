@@ -45,6 +45,18 @@ class PreprocessSummary:
     def ok(self) -> bool:
         return not self.logs_failed
 
+    def add_result(self, name: str, frames: int, points: int, segments: int, err: str | None) -> None:
+        """One log's outcome (a failure is also printed, above the progress bars)."""
+        if err is None:
+            self.logs_written.append(name)
+            self.frames += frames
+            self.points += points
+            if segments > 1:
+                self.segments[name] = segments
+        else:
+            self.logs_failed[name] = err
+            tqdm.write(f"error: {err}")
+
     def __str__(self) -> str:
         fps = self.frames / self.seconds if self.seconds > 0 else 0.0
         lines = [
@@ -183,16 +195,7 @@ def preprocess_av2(
     frame_bar = tqdm(total=total_frames, desc="frames", unit="frame", disable=not progress, position=1)
 
     def record(result) -> None:
-        log_id, frames, points, segments, err = result
-        if err is None:
-            summary.logs_written.append(log_id)
-            summary.frames += frames
-            summary.points += points
-            if segments > 1:
-                summary.segments[log_id] = segments
-        else:
-            summary.logs_failed[log_id] = err
-            tqdm.write(f"error: {err}")
+        summary.add_result(*result)
         log_bar.update(1)
 
     try:

@@ -118,15 +118,7 @@ def preprocess_nuscenes(dataroot: str | Path, out_dir: str | Path, version: str,
     def record(result) -> None:
         name, frames, points, segments, seconds, err = result
         summary.worker_seconds += seconds
-        if err is None:
-            summary.logs_written.append(name)
-            summary.frames += frames
-            summary.points += points
-            if segments > 1:
-                summary.segments[name] = segments
-        else:
-            summary.logs_failed[name] = err
-            tqdm.write(f"error: {err}")
+        summary.add_result(name, frames, points, segments, err)
         log_bar.update(1)
 
     try:

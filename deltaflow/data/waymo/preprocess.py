@@ -106,16 +106,9 @@ def preprocess_waymo(raw_dir: str | Path, out_dir: str | Path, workers: int = 1,
 
     def record(res) -> None:
         name, frames, points, segments, ground, err = res
+        summary.add_result(name, frames, points, segments, err)
         if err is None:
-            summary.logs_written.append(name)
-            summary.frames += frames
-            summary.points += points
             grounds.add(ground)
-            if segments > 1:
-                summary.segments[name] = segments
-        else:
-            summary.logs_failed[name] = err
-            tqdm.write(f"error: {err}")
         bar.update(1)
 
     try:
