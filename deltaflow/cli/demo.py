@@ -22,7 +22,7 @@ def register(sub) -> None:
     p.add_argument("--frames", type=int, default=40, help="sweeps per log (default 40 = 4 s)")
     p.add_argument("--sim-preset", default="av2", help="LiDAR rig of the simulator (av2, hdl64, tiny)")
     p.add_argument("--preset", default="deltaflow-cpu-small", help="training preset (default deltaflow-cpu-small)")
-    p.add_argument("--steps", type=int, default=600, help="optimiser steps (default 600: about 3.5 minutes on 2 cores)")
+    p.add_argument("--steps", type=int, default=600, help="optimiser steps (default 600: about 4.5 minutes on 2 idle cores, 0.43 s per step on ≈100k-point sweeps)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated world and of training (default 0)")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.set_defaults(func=run)
