@@ -251,5 +251,27 @@ def open_log(path: str | Path, **kwargs) -> LogReader:
     return LogReader(path, **kwargs)
 
 
+def is_current_output(out_path: str | Path, options, source_num_sweeps: int | None = None, check=None) -> bool:
+    """True when ``out_path`` is a finished deltaflow file of this schema version, written with ``options``
+    (the pydantic model stored in ``gt_options``) from a source of ``source_num_sweeps`` sweeps (None: as
+    many as the file holds) and ``check(reader)`` holds: the preprocessing drivers' resume test."""
+    out_path = Path(out_path)
+    if not out_path.is_file():
+        return False
+    try:
+        with open_log(out_path, warn_reference_frame=False) as r:
+            a = r.attrs
+            if r.is_reference_layout or int(a[schema.ATTR_SCHEMA_VERSION]) != schema.SCHEMA_VERSION:
+                return False
+            if type(options).model_validate_json(a[schema.ATTR_GT_OPTIONS]) != options:
+                return False
+            expected = len(r.timestamps) if source_num_sweeps is None else source_num_sweeps
+            if int(a[schema.ATTR_SOURCE_NUM_SWEEPS]) != expected:
+                return False
+            return check is None or bool(check(r))
+    except (H5FormatError, KeyError, ValueError, OSError):
+        return False
+
+
 def _numeric_key(k: str):
     return (0, int(k), k) if k.isdigit() else (1, 0, k)

@@ -24,7 +24,7 @@ from deltaflow.atomic_write import stale_temporaries
 from deltaflow.data import schema
 from deltaflow.data.av2.convert import NOMINAL_FRAME_RATE_HZ, convert_log
 from deltaflow.data.av2.flow import GTOptions
-from deltaflow.data.h5io import H5FormatError, open_log
+from deltaflow.data.h5io import is_current_output, open_log
 from deltaflow.data.index import write_index_files
 from deltaflow.data.worker_pool import failure_message, frame_callback, run_jobs
 
@@ -103,22 +103,13 @@ def list_raw_logs(raw_dir: str | Path) -> list[Path]:
 
 def is_complete(out_path: Path, raw_log: Path, options: GTOptions, with_eval_mask: bool) -> bool:
     """True when ``out_path`` is a finished file of this log with the same settings."""
-    if not out_path.is_file():
-        return False
-    try:
-        with open_log(out_path, warn_reference_frame=False) as r:
-            a = r.attrs
-            if r.is_reference_layout or int(a[schema.ATTR_SCHEMA_VERSION]) != schema.SCHEMA_VERSION:
-                return False
-            if GTOptions.model_validate_json(a[schema.ATTR_GT_OPTIONS]) != options:
-                return False
-            if bool(a.get(schema.ATTR_HAS_EVAL_MASK, False)) != with_eval_mask:
-                return False
-            r.segment_starts  # a file whose segments do not fit it is redone
-            num_sweeps = len(list((raw_log / "sensors" / "lidar").glob("*.feather")))
-            return int(a[schema.ATTR_SOURCE_NUM_SWEEPS]) == num_sweeps == len(r.timestamps)
-    except (H5FormatError, KeyError, ValueError, OSError):
-        return False
+    num_sweeps = len(list((raw_log / "sensors" / "lidar").glob("*.feather")))
+
+    def same_log(r) -> bool:
+        r.segment_starts  # a file whose segments do not fit it is redone (raises)
+        return (bool(r.attrs.get(schema.ATTR_HAS_EVAL_MASK, False)) == with_eval_mask
+                and num_sweeps == len(r.timestamps))
+    return is_current_output(out_path, options, num_sweeps, check=same_log)
 
 
 def _num_segments(out_path: Path) -> int:

@@ -14,8 +14,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from deltaflow.atomic_write import stale_temporaries
-from deltaflow.data import schema
-from deltaflow.data.h5io import H5FormatError, open_log
+from deltaflow.data.h5io import is_current_output
 from deltaflow.data.index import write_index_files
 from deltaflow.data.nuscenes.convert import ScenePlan, convert_scene
 from deltaflow.data.nuscenes.flow import NuScenesGTOptions
@@ -46,16 +45,7 @@ def scene_plans(tables: NuScenesTables, splits: tuple[str, ...]) -> tuple[list[S
 
 
 def is_complete(out_path: Path, plan: ScenePlan, options: NuScenesGTOptions) -> bool:
-    if not out_path.is_file():
-        return False
-    try:
-        with open_log(out_path, warn_reference_frame=False) as r:
-            a = r.attrs
-            return (not r.is_reference_layout and int(a[schema.ATTR_SCHEMA_VERSION]) == schema.SCHEMA_VERSION
-                    and NuScenesGTOptions.model_validate_json(a[schema.ATTR_GT_OPTIONS]) == options
-                    and int(a[schema.ATTR_SOURCE_NUM_SWEEPS]) == len(plan.sweeps))
-    except (H5FormatError, KeyError, ValueError, OSError):
-        return False
+    return is_current_output(out_path, options, len(plan.sweeps))
 
 
 def _run_scene(plan: ScenePlan, out_path: str, options_json: str):

@@ -11,8 +11,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from deltaflow.data import schema
-from deltaflow.data.h5io import H5FormatError, open_log
+from deltaflow.data.h5io import is_current_output
 from deltaflow.data.index import write_index_files
 from deltaflow.data.preprocess import PreprocessSummary, _remove_stale_temps
 from deltaflow.data.worker_pool import failure_message, frame_callback, run_jobs
@@ -49,16 +48,7 @@ def _open(spec: tuple):
 
 
 def _is_complete(out_path: Path, options: WaymoOptions) -> bool:
-    if not out_path.is_file():
-        return False
-    try:
-        with open_log(out_path, warn_reference_frame=False) as r:
-            a = r.attrs
-            return (not r.is_reference_layout and int(a[schema.ATTR_SCHEMA_VERSION]) == schema.SCHEMA_VERSION
-                    and WaymoOptions.model_validate_json(a[schema.ATTR_GT_OPTIONS]) == options
-                    and int(a[schema.ATTR_SOURCE_NUM_SWEEPS]) == len(r.timestamps))
-    except (H5FormatError, KeyError, ValueError, OSError):
-        return False
+    return is_current_output(out_path, options)
 
 
 def _run_segment(spec: tuple, out_path: str, options_json: str, maps_dir: str | None, compression: str | None):
