@@ -22,7 +22,6 @@ import argparse
 import json
 import math
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -35,6 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
+import train_synthetic  # noqa: E402
 from train_synthetic import evaluate, peak_rss_mib, prepare_data  # noqa: E402
 
 VARIANTS = {   # name → (preset, overrides)
@@ -141,20 +141,8 @@ def train_variant(name: str, out: Path, steps: int, seconds_cap: float, seed: in
 
 
 def run_child(extra: list[str], args, timeout: float) -> dict | None:
-    cmd = [sys.executable, __file__, "--out", args.out, "--seed", str(args.seed),
-           "--calibrate-steps", str(args.calibrate_steps), *extra]
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=REPO)
-    except subprocess.TimeoutExpired:
-        print(f"[child] {' '.join(extra)} timed out after {timeout:.0f} s", flush=True)
-        return None
-    for line in proc.stdout.splitlines():
-        if line.startswith("CHILD_RESULT "):
-            return json.loads(line[len("CHILD_RESULT "):])
-        if line.startswith("["):
-            print(line, flush=True)
-    print(f"[child] {' '.join(extra)} failed (rc {proc.returncode}):\n{proc.stderr[-2000:]}", flush=True)
-    return None
+    return train_synthetic.run_child(extra, args, timeout, script=__file__,
+                                     common=["--calibrate-steps", str(args.calibrate_steps)])
 
 
 def main() -> int:

@@ -201,9 +201,14 @@ def child(args) -> int:
     return 0
 
 
-def run_child(extra: list[str], args, timeout: float) -> dict | None:
-    cmd = [sys.executable, __file__, "--out", args.out, "--seed", str(args.seed),
-           "--profile-steps", str(args.profile_steps), *extra]
+def run_child(extra: list[str], args, timeout: float, script: str = __file__,
+              common: list[str] | None = None) -> dict | None:
+    """Run ``script`` (this benchmark, or one built on it) in a child process and return the dict it
+    prints after ``CHILD_RESULT``; its ``[…]`` lines are passed through. ``common``: the arguments every
+    child of that script takes (default: this script's)."""
+    if common is None:
+        common = ["--profile-steps", str(args.profile_steps)]
+    cmd = [sys.executable, script, "--out", args.out, "--seed", str(args.seed), *common, *extra]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=REPO)
     except subprocess.TimeoutExpired:
