@@ -20,7 +20,7 @@ from deltaflow.categories import CATEGORY_TO_INDEX
 from deltaflow.sim import trajectory as tj
 from deltaflow.sim.config import FRAME_INTERVAL_NS, SceneConfig
 from deltaflow.sim.scene import Agent, BodyMotion, GroundPlane, Primitives, Scene, StreetFrame, SurfaceProps
-from deltaflow.sim.structures import CROSS_STREET_HALF_M, KERB_L, build_structures
+from deltaflow.sim.structures import CROSS_STREET_HALF_M, KERB_GAP_M, KERB_L, build_structures
 
 CLEARANCE_M = 0.5                 # minimum gap between footprints (agents, ego, static structures)
 LANE_WIDTH_M = 3.5
@@ -352,10 +352,7 @@ class _Builder:
 
     def _parked_at_kerb(self, lwh):
         """Parked against the kerb: its edge ``KERB_GAP_M`` + 0.01 m from the kerb stone."""
-        side = float(self.rng.choice([-1.0, 1.0]))
-        heading = 0.0 if side < 0 else np.pi
-        abs_l = KERB_L[0] - 0.2 - 0.5 * float(lwh[1]) - 0.01
-        return self._traj(self.uniform(self.s_range), side * abs_l, heading, tj.constant(self.times, 0.0))
+        return self._parked(KERB_L[0] - KERB_GAP_M - 0.5 * float(lwh[1]) - 0.01)
 
     def _parked(self, abs_l):
         side = float(self.rng.choice([-1.0, 1.0]))

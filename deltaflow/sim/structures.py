@@ -32,7 +32,7 @@ def _surface(b, lo_hi, noise_scale=1.0, porosity=0.0) -> SurfaceProps:
     return SurfaceProps(b.uniform(lo_hi), noise_scale=noise_scale, porosity=porosity)
 
 
-def _runs(b, s0: float, s1: float, gaps: list[tuple[float, float]]):
+def _runs(s0: float, s1: float, gaps: list[tuple[float, float]]):
     """Sub-intervals of [s0, s1] outside the gaps (cross streets)."""
     out, s = [], s0
     for g0, g1 in sorted(gaps):
@@ -51,7 +51,7 @@ def _runs(b, s0: float, s1: float, gaps: list[tuple[float, float]]):
 def build_structures(b) -> None:
     """Every static structure of the street, into builder ``b`` (see ``streets._Builder``)."""
     s0, s1 = b.s_range
-    runs = _runs(b, s0, s1, [(x - CROSS_STREET_HALF_M - 1.0, x + CROSS_STREET_HALF_M + 1.0) for x in b.intersections])
+    runs = _runs(s0, s1, [(x - CROSS_STREET_HALF_M - 1.0, x + CROSS_STREET_HALF_M + 1.0) for x in b.intersections])
     for side in (-1.0, 1.0):
         for a, c in runs:
             _kerbs(b, side, a, c)
