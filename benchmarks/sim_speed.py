@@ -37,7 +37,7 @@ def main() -> None:
     rays = sum(len(u.elevations) * u.num_azimuths for u in log.units)
     print(f"preset {args.preset}: {len(log.units)} unit(s), {rays} rays per sweep, "
           f"{len(log.scene.agents)} agents, {len(log.scene.static_surface)} static primitives "
-          f"(OMP_NUM_THREADS={threads})")
+          f"(OMP_NUM_THREADS={threads}; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())})")
     print(f"ray casting   : {cast_s / args.frames:.3f} s per sweep")
     print(f"points/sweep  : mean {counts.mean():.0f} (min {counts.min()}, max {counts.max()})")
     print(f"full log      : {total_s:.1f} s for {args.frames} sweeps incl. writing AV2 files "
