@@ -83,11 +83,14 @@ def label_and_score(h5_dir: Path) -> dict:
     return out
 
 
+COMMON_OVERRIDES: list[str] = []   # --override, applied to every variant (set in main and in each child)
+
+
 def _config(name: str, out: Path, seed: int, extra: list[str] | None = None):
     from deltaflow.train.config import load_run_config
 
     preset, overrides = VARIANTS[name]
-    return load_run_config(preset, overrides + ["data.val=null", f"train.seed={seed}", f"train.output_dir={out / 'runs'}",
+    return load_run_config(preset, overrides + COMMON_OVERRIDES + ["data.val=null", f"train.seed={seed}", f"train.output_dir={out / 'runs'}",
                                                 f"train.run_name={name}", "train.progress_bar=false",
                                                 "train.max_epochs=1000", *(extra or [])])
 
@@ -104,8 +107,10 @@ def calibrate(name: str, out: Path, seed: int, steps: int) -> dict:
     module = SceneFlowModule(cfg.to_dict())
     ssl = cfg.data.train_index == "ssl"
     ds = SceneFlowDataset(out / "h5" / "train", cfg.model.num_frames, index=cfg.data.train_index, self_supervised=ssl)
+    # the preset's loader workers, as in training: loading overlaps the step there
     loader = torch.utils.data.DataLoader(ds, batch_size=cfg.data.batch_size, shuffle=True,
-                                         generator=torch.Generator().manual_seed(seed), collate_fn=collate)
+                                         num_workers=cfg.data.num_workers, generator=torch.Generator().manual_seed(seed),
+                                         collate_fn=collate)
     opt = torch.optim.Adam(module.parameters(), lr=1e-4)
     module.train()
     times, it = [], iter(loader)
@@ -142,7 +147,8 @@ def train_variant(name: str, out: Path, steps: int, seconds_cap: float, seed: in
 
 def run_child(extra: list[str], args, timeout: float) -> dict | None:
     return train_synthetic.run_child(extra, args, timeout, script=__file__,
-                                     common=["--calibrate-steps", str(args.calibrate_steps)])
+                                     common=["--calibrate-steps", str(args.calibrate_steps),
+                                             *(x for o in args.override for x in ("--override", o))])
 
 
 def main() -> int:
@@ -151,19 +157,24 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=30.0, help="training budget of the three variants together")
     ap.add_argument("--out", default=str(Path(tempfile.gettempdir()) / "deltaflow_train_selfsupervised"),
                     help="work folder (simulated, preprocessed and labelled logs are cached there)")
-    ap.add_argument("--train-logs", type=int, default=32)
+    ap.add_argument("--train-logs", type=int, default=12)
     ap.add_argument("--frames-per-log", type=int, default=30)
     ap.add_argument("--heldout-logs", type=int, default=2)
     ap.add_argument("--heldout-frames", type=int, default=40)
     ap.add_argument("--sim-preset", default="av2")
     ap.add_argument("--steps", type=int, default=0, help="steps per variant (default: from --minutes)")
+    ap.add_argument("--variants", default=",".join(VARIANTS),
+                    help=f"comma-separated subset of {', '.join(VARIANTS)} to train (the budget is split over them)")
     ap.add_argument("--eval-frames", type=int, default=40, help="held-out frames scored per variant")
     ap.add_argument("--calibrate-steps", type=int, default=6, help="timed steps per variant")
+    ap.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override for every variant, e.g. data.augment.rotate_z_p=0.5 (repeatable)")
     ap.add_argument("--child-train", help=argparse.SUPPRESS)
     ap.add_argument("--child-seconds", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--child-steps", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--child-calibrate", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    COMMON_OVERRIDES[:] = args.override
     if args.child_train or args.child_calibrate:
         out = Path(args.out)
         res = (train_variant(args.child_train, out, args.child_steps, args.child_seconds, args.seed) if args.child_train
@@ -171,10 +182,21 @@ def main() -> int:
         print("CHILD_RESULT " + json.dumps(res), flush=True)
         return 0
 
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = sorted(set(variants) - set(VARIANTS))
+    if unknown or not variants:
+        ap.error(f"--variants: unknown {unknown or 'empty list'}; choose from {', '.join(VARIANTS)}")
     tag = (f"seed{args.seed}-{args.train_logs}x{args.frames_per_log}+{args.heldout_logs}x{args.heldout_frames}"
            f"-{args.sim_preset}")
     out = Path(args.out) / tag
     args.out = str(out)
+    from deltaflow.config import ConfigError
+
+    for name in variants:                  # a bad --override fails here, before any simulation
+        try:
+            _config(name, out, args.seed)
+        except ConfigError as e:
+            ap.error(f"--override: {e}")
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.time()
     cached = {split: len(list((out / "h5" / split).glob("*.h5"))) for split in ("train", "heldout")}
@@ -191,7 +213,7 @@ def main() -> int:
           flush=True)
 
     step_s = {}
-    for name in VARIANTS:
+    for name in variants:
         res = run_child(["--child-calibrate", name], args, timeout=900)
         if not res:
             raise RuntimeError(f"calibration of {name} failed")
@@ -200,7 +222,7 @@ def main() -> int:
     print(f"[calibrate] s/step {json.dumps({k: round(v, 2) for k, v in step_s.items()})} → {steps} steps each",
           flush=True)
     training = {}
-    for name in VARIANTS:
+    for name in variants:
         cap = 2.0 * steps * step_s[name] + 60
         res = run_child(["--child-train", name, "--child-steps", str(steps), "--child-seconds", str(cap)], args,
                         timeout=cap + 300)
@@ -210,7 +232,7 @@ def main() -> int:
                   f"peak RSS {res['peak_rss_mib']:.0f} MiB, last loss {res['final_loss']:.4f}", flush=True)
 
     results = {"ego_motion": evaluate(out, None, args.eval_frames)}
-    for name in VARIANTS:
+    for name in variants:
         if training.get(name):
             results[name] = evaluate(out, name, args.eval_frames)
     for name, r in results.items():
@@ -232,6 +254,7 @@ def main() -> int:
     summary["dufomap_recall"] = labels["recall"]
     summary["training"] = training
     summary["settings"] = {"seed": args.seed, "minutes": args.minutes, "steps_per_variant": steps,
+                           "overrides": args.override,
                            "train_logs": args.train_logs, "frames_per_log": args.frames_per_log,
                            "heldout_logs": args.heldout_logs, "heldout_frames": args.heldout_frames,
                            "eval_frames": args.eval_frames, "wall_s": time.time() - t_start,

@@ -4,6 +4,9 @@ The neighbour search runs on a scipy KD-tree over detached coordinates (it is pi
 no gradient is lost); the distances are then recomputed in torch from the matched pairs, so the
 gradient reaches the moved points in both directions. Works for tensors on any device (the search
 copies the coordinates to the CPU).
+
+A target frame is searched several times per step (Chamfer, dynamic Chamfer, the cluster terms'
+raw distances): ``CloudIndex`` builds its tree once and serves them all.
 """
 from __future__ import annotations
 
@@ -12,43 +15,74 @@ import torch
 from scipy.spatial import cKDTree
 
 
-def nearest(query: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+class CloudIndex:
+    """A KD-tree over one cloud (R, 3), built once. Unbalanced, non-compact nodes: about twice as fast
+    to build for the same queries (scipy's documented trade-off), and most trees here serve one query."""
+
+    def __init__(self, points: torch.Tensor):
+        self.points = points
+        self._tree = cKDTree(points.detach().cpu().numpy().astype(np.float64), balanced_tree=False,
+                             compact_nodes=False) if len(points) else None
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def query(self, query: torch.Tensor, cap_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(squared distance, index) of each query point's nearest point, float64 / int64 numpy arrays.
+        With ``cap_m``, a point with no neighbour that close (≤ cap_m, as the reference's ``<=``) gets
+        distance inf and index len(self) — the search stops early there, which makes the capped
+        Chamfer cheap."""
+        if self._tree is None:
+            raise ValueError("nearest: empty reference cloud")
+        if len(query) == 0:
+            return np.zeros(0), np.zeros(0, dtype=np.int64)
+        bound = np.inf if cap_m is None else np.nextafter(float(cap_m), np.inf)   # scipy's bound is strict
+        # as many threads as torch's intra-op pool (which OMP_NUM_THREADS / torch.set_num_threads set)
+        d, idx = self._tree.query(query.detach().cpu().numpy().astype(np.float64), k=1, distance_upper_bound=bound,
+                                  workers=max(1, torch.get_num_threads()))
+        d2, idx = np.asarray(d, dtype=np.float64) ** 2, np.asarray(idx, dtype=np.int64)
+        if cap_m is not None:
+            far = d2 > float(cap_m) ** 2
+            d2[far], idx[far] = np.inf, len(self)
+        return d2, idx
+
+
+def nearest(query: torch.Tensor, ref: torch.Tensor | CloudIndex) -> torch.Tensor:
     """(Q,) int64 index into ``ref`` (R ≥ 1, 3) of the nearest point to each ``query`` point."""
-    if len(ref) == 0:
-        raise ValueError("nearest: empty reference cloud")
-    if len(query) == 0:
-        return torch.zeros(0, dtype=torch.int64, device=query.device)
-    tree = cKDTree(ref.detach().cpu().numpy().astype(np.float64))
-    _, idx = tree.query(query.detach().cpu().numpy().astype(np.float64), k=1)
-    return torch.from_numpy(np.asarray(idx, dtype=np.int64)).to(query.device)
+    index = ref if isinstance(ref, CloudIndex) else CloudIndex(ref)
+    return torch.from_numpy(index.query(query)[1]).to(query.device)
 
 
-def pair_distance(a: torch.Tensor, b: torch.Tensor, squared: bool) -> torch.Tensor:
-    d2 = ((a - b) ** 2).sum(dim=-1)
-    # sqrt of 0 has an infinite derivative: clamp keeps the gradient finite (0 at coincident points).
-    return d2 if squared else d2.clamp(min=1e-12).sqrt()
-
-
-def capped_mean(dist: torch.Tensor, cap_dist: torch.Tensor | None) -> torch.Tensor:
-    """Mean of ``dist`` over the points whose (unsquared) distance is within the cap; 0 when none."""
-    keep = torch.ones_like(dist, dtype=torch.bool) if cap_dist is None else cap_dist
+def _one_way(src: torch.Tensor, tgt: CloudIndex, cap_m: float | None, squared: bool) -> torch.Tensor:
+    """Mean over ``src`` of the (squared) distance to the nearest ``tgt`` point, over the pairs within
+    ``cap_m``; 0 (still differentiable) when there are none."""
+    _, idx = tgt.query(src, cap_m)
+    keep = torch.from_numpy(idx < len(tgt)).to(src.device)
     if not bool(keep.any()):
-        return dist.sum() * 0.0
-    return dist[keep].mean()
-
-
-def chamfer(src: torch.Tensor, tgt: torch.Tensor, cap_m: float | None = 2.0, squared: bool = True) -> torch.Tensor:
-    """Truncated Chamfer distance between ``src`` (moved points, with gradient) and ``tgt``, both ways:
-    mean over ``src`` of the distance to its nearest ``tgt`` point plus the same from ``tgt`` to ``src``,
-    each mean taken over the pairs not farther apart than ``cap_m`` metres (None: no cap). ``squared``:
-    squared distances (as the reference's Chamfer kernel returns them). 0 when a cloud is empty."""
-    if len(src) == 0 or len(tgt) == 0:
         return src.sum() * 0.0
-    fwd = src - tgt[nearest(src, tgt)]
-    bwd = tgt - src[nearest(tgt, src)]
-    total = src.new_zeros(())
-    for diff in (fwd, bwd):
-        d2 = (diff ** 2).sum(dim=-1)
-        within = None if cap_m is None else d2 <= cap_m * cap_m
-        total = total + capped_mean(d2 if squared else d2.clamp(min=1e-12).sqrt(), within)
-    return total
+    matched = tgt.points[torch.from_numpy(idx[idx < len(tgt)]).to(src.device)]
+    d2 = ((src[keep] - matched) ** 2).sum(dim=-1)
+    # sqrt of 0 has an infinite derivative: clamp keeps the gradient finite (0 at coincident points).
+    return (d2 if squared else d2.clamp(min=1e-12).sqrt()).mean()
+
+
+def chamfer(src: torch.Tensor, tgt: torch.Tensor | CloudIndex, cap_m: float | None = 2.0,
+            squared: bool = True) -> torch.Tensor:
+    """Truncated Chamfer distance between ``src`` (moved points, with gradient) and ``tgt`` (a cloud or
+    its ``CloudIndex``), both ways: mean over ``src`` of the distance to its nearest ``tgt`` point plus
+    the same from ``tgt`` to ``src``, each mean taken over the pairs not farther apart than ``cap_m``
+    metres (None: no cap). ``squared``: squared distances (as the reference's Chamfer kernel returns
+    them). 0 when a cloud is empty."""
+    tgt_index = tgt if isinstance(tgt, CloudIndex) else CloudIndex(tgt)
+    if len(src) == 0 or len(tgt_index) == 0:
+        return src.sum() * 0.0
+    forward = _one_way(src, tgt_index, cap_m, squared)
+    # backward: the target points are constants, the gradient reaches src through the matched pairs
+    src_index = CloudIndex(src)
+    _, idx = src_index.query(tgt_index.points, cap_m)
+    ok = idx < len(src)
+    if not ok.any():
+        return forward
+    diff = tgt_index.points[torch.from_numpy(ok).to(src.device)] - src[torch.from_numpy(idx[ok]).to(src.device)]
+    d2 = (diff ** 2).sum(dim=-1)
+    return forward + (d2 if squared else d2.clamp(min=1e-12).sqrt()).mean()

@@ -14,26 +14,32 @@ SELF_SUPERVISED_LOSSES = ("seflow", "teflow")
 class SelfSupervisedLossConfig(StrictModel):
     """Weights and settings of the SeFlow / TeFlow losses (deltaflow/losses/seflow.py, teflow.py).
 
-    Where the values come from: the four SeFlow weights (all 1.0) and the 2 m Chamfer cap are the
-    SeFlow reference's training command and loss; squared Chamfer distances are what its Chamfer
-    kernel returns. The TeFlow values (history weight, top-k, RANSAC inlier radius, candidate cap) are
-    our choices where the sources at hand give none (SPEC §8 names the terms only)."""
+    Where the values come from: the SeFlow and TeFlow references' losses and training commands —
+    all four weights 1.0, the Chamfer cap 2 m (their squared cap 4; TeFlow's grows ×|k| with the frame
+    offset k), squared distances (their Chamfer kernel's), the dynamic terms only above 256 dynamic
+    points per cloud, history Chamfer weights ½^|k|, and TeFlow's cluster vote: top 5 candidates per
+    frame, cosine threshold 0.7071, time decay 0.9, network estimate weight 1.0."""
 
     chamfer_weight: float = Field(1.0, ge=0, description="Chamfer P_{t−1}+F ↔ P_t (both ways, capped)")
-    dynamic_chamfer_weight: float = Field(1.0, ge=0, description="SeFlow: Chamfer of the dynamic points only")
+    dynamic_chamfer_weight: float = Field(1.0, ge=0, description="Chamfer of the dynamic points only")
     static_weight: float = Field(1.0, ge=0, description="mean ‖ΔF‖ of the points labelled static")
-    cluster_weight: float = Field(1.0, ge=0, description="SeFlow: each cluster follows its largest NN motion")
-    temporal_cluster_weight: float = Field(1.0, ge=0, description="TeFlow: clusters follow their consensus motion")
-    history_chamfer_weight: float = Field(
-        0.5, ge=0, description="TeFlow: weight of the mean backward Chamfer P_{t−1}−kF ↔ P_{t−1−k} over history frames")
-    chamfer_cap_m: float | None = Field(2.0, gt=0, description="pairs farther apart are left out; null = no cap")
-    dynamic_chamfer_cap_m: float | None = Field(None, gt=0, description="cap of the dynamic Chamfer (reference: none)")
+    cluster_weight: float = Field(
+        1.0, ge=0, description="SeFlow: each cluster follows its most displaced point; TeFlow: clusters follow "
+        "their voted motion over the window")
+    history_chamfer_decay: float = Field(
+        0.5, ge=0, le=1, description="TeFlow: a history frame at offset k weighs this^|k| in the Chamfer terms")
+    chamfer_cap_m: float | None = Field(
+        2.0, gt=0, description="pairs farther apart are left out (TeFlow: ×√|k|); null = no cap")
     chamfer_squared: bool = Field(True, description="squared distances in the Chamfer terms")
-    top_k: int = Field(5, ge=1, description="TeFlow: motion candidates with the most RANSAC inliers averaged")
-    ransac_inlier_m: float = Field(
-        0.25, gt=0, description="TeFlow: a cluster point moved by a candidate agrees when a dynamic point of that "
-        "frame is this close (metres)")
-    max_candidates: int = Field(256, ge=8, description="TeFlow: candidates per cluster and frame (subsampled)")
+    min_dynamic_points: int = Field(
+        256, ge=0, description="the dynamic Chamfer (and SeFlow's cluster term) need more dynamic points than "
+        "this in both clouds")
+    top_k: int = Field(5, ge=1, description="TeFlow: candidates per frame, the cluster points farthest from it")
+    ransac_cos_threshold: float = Field(
+        0.7071, ge=-1, le=1, description="TeFlow: candidates agree when their cosine similarity exceeds this")
+    time_decay: float = Field(0.9, gt=0, le=1, description="TeFlow: a candidate from offset k weighs this^|k|")
+    network_estimate_weight: float = Field(
+        1.0, ge=0, description="TeFlow: weight of the network's own mean cluster flow among the candidates")
 
 
 class LossConfig(StrictModel):

@@ -12,10 +12,12 @@ sample, then averaged over the batch.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 
 from deltaflow.data.batch import FlowPrediction, SceneFlowBatch
+from deltaflow.losses.chamfer import CloudIndex
 from deltaflow.losses.config import LossConfig
 from deltaflow.losses.deltaflow_loss import LossOutput
 
@@ -25,6 +27,15 @@ class TargetFrame:
     points: torch.Tensor        # (M, 3) non-ground, in range, in the ego frame of P_t
     dynamic: torch.Tensor       # (M,) bool
     offset: float               # time from P_{t−1} in frames (P_t: +1, P_{t−2}: −1, …)
+
+    @cached_property
+    def index(self) -> CloudIndex:
+        """KD-tree over all points, built on first use and shared by every term of the step."""
+        return CloudIndex(self.points)
+
+    @cached_property
+    def dynamic_index(self) -> CloudIndex:
+        return CloudIndex(self.points[self.dynamic])
 
 
 @dataclass

@@ -1,104 +1,149 @@
-"""TeFlow's self-supervised loss (CVPR 2026; SPEC §8) for the unchanged multi-frame ΔFlow, on one sample:
+"""TeFlow's self-supervised loss (CVPR 2026; SPEC §8) on the ΔFlow backbone, on one sample.
 
-* ``chamfer`` (multi-frame): the truncated Chamfer of q + ΔF against P_t, plus
-  ``history_chamfer_weight`` × the mean over the distinct history frames P_{t−1+k} (k = −1, −2, …) of
-  the Chamfer of q + k·ΔF against that frame (constant velocity over the window);
+The window's other frames — P_t (offset k = +1 from P_{t−1}) and the distinct history frames
+P_{t−2}, P_{t−3}, … (k = −1, −2, …) — all supervise the residual ΔF of P_{t−1} under constant
+velocity: q + k·ΔF should land on frame k. The terms follow the TeFlow reference's loss:
+
+* ``chamfer``: Σ_k w_k · Chamfer(q + k·ΔF, frame k) / (number of frames), w = 1 for P_t and
+  ``history_chamfer_decay``^|k| (½^|k|) for history frames; the cap grows with the time offset
+  (``chamfer_cap_m``·√|k|: the reference's squared cap 4·|k|);
+* ``dynamic_chamfer``: the same between the dynamic points only, for the frames where both clouds
+  have more than ``min_dynamic_points`` dynamic points;
 * ``static``: mean ‖ΔF‖ over the points labelled static;
-* ``temporal_cluster``: each dynamic cluster of P_{t−1} follows the motion that the whole window
-  agrees on. Motion candidates (velocities in m/frame) are displacements from a subsample of the
-  cluster's points to the nearby dynamic points of every other frame of the window, divided by that
-  frame's time offset, plus zero motion and the SeFlow candidate (the largest nearest-neighbour
-  motion towards P_t). Each candidate v is scored RANSAC-style by its inliers: the cluster points
-  that, moved by k·v, land within ``ransac_inlier_m`` of a dynamic point of frame k, summed over all
-  frames; the ``top_k`` best candidates are averaged weighted by their inlier counts, and the term is
-  the mean ‖ΔF_p − target‖ over the clustered points. A motion consistent over several frames wins over
-  the nearest-neighbour shortcuts that a single pair allows.
+* ``temporal_cluster``: each dynamic cluster of P_{t−1} follows the motion its window agrees on.
+  Candidates (velocities in m/frame): for every frame, the ``top_k`` cluster points farthest from
+  their nearest point of that frame (searched from the static positions q) give (n − q)/|k|, signed
+  by the direction of time, with time weight ``time_decay``^|k|; plus the network's own mean ΔF of
+  the cluster (weight ``network_estimate_weight``). Candidate distances (squared NN distances; the
+  network's: its norm) are min-max normalised to d̂, a candidate's weight is its time weight · (1 + d̂).
+  Candidates vote by cosine similarity (> ``ransac_cos_threshold``); the one with the largest
+  weighted inlier sum wins and the target is the weighted mean of its inliers. The term is the mean
+  squared error of the cluster points' ΔF against their target (over all points and axes) plus the
+  mean over clusters of the mean ‖ΔF − target‖.
 
-The candidate generation and scoring above are our reading of "RANSAC-weighted top-k motion
-candidates over frames" (SPEC §8); the defaults of their settings are ours (losses/config.py).
+Two deviations from the reference: the target is a pseudo-label, no gradient flows through it (the
+reference keeps the network candidate's gradient in it); and, as in SeFlow's cluster term here
+(seflow.py), a point whose nearest neighbour in frame k is beyond that frame's Chamfer cap gives no
+candidate — it has no counterpart there, and ranked among the farthest it would propose absurd motions.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
-from deltaflow.losses.chamfer import chamfer, nearest
+from deltaflow.losses.chamfer import chamfer
 from deltaflow.losses.config import SelfSupervisedLossConfig
-from deltaflow.losses.seflow import static_term
-
-_CANDIDATE_RADIUS_M = 3.0   # per frame of offset: no road user moves 30 m/s between frames here
-_NEIGHBOURS = 8             # dynamic neighbours per subsampled point and frame
+from deltaflow.losses.seflow import has_dynamic, static_term
 
 
-def multi_frame_chamfer(s, cfg: SelfSupervisedLossConfig) -> torch.Tensor:
-    fwd = chamfer(s.source + s.residual, s.next.points, cfg.chamfer_cap_m, cfg.chamfer_squared)
-    if not s.history or cfg.history_chamfer_weight == 0:
-        return fwd
-    back = torch.stack([chamfer(s.source + h.offset * s.residual, h.points, cfg.chamfer_cap_m, cfg.chamfer_squared)
-                        for h in s.history]).mean()
-    return fwd + cfg.history_chamfer_weight * back
+def _frame_weight(frame, is_next: bool, cfg: SelfSupervisedLossConfig) -> float:
+    return 1.0 if is_next else cfg.history_chamfer_decay ** abs(frame.offset)
 
 
-def consensus_motion(points: np.ndarray, frames: list[tuple[np.ndarray, float]], seed_candidates: np.ndarray,
-                     cfg: SelfSupervisedLossConfig, rng: np.random.Generator) -> np.ndarray:
-    """The RANSAC-weighted top-k velocity (3,) of one cluster (``points`` (P, 3), float64) given the
-    dynamic points of the other frames with their time offsets."""
-    sample = points if len(points) <= 64 else points[rng.choice(len(points), 64, replace=False)]
-    trees = [(cKDTree(ref), ref, k) for ref, k in frames if len(ref)]
-    cands = [np.zeros((1, 3)), seed_candidates.reshape(-1, 3)]
-    per_frame = max(1, cfg.max_candidates // max(1, len(trees)))
-    for tree, ref, k in trees:
-        src = sample if len(sample) * _NEIGHBOURS <= per_frame else \
-            sample[rng.choice(len(sample), max(1, per_frame // _NEIGHBOURS), replace=False)]
-        d, idx = tree.query(src, k=min(_NEIGHBOURS, len(ref)), distance_upper_bound=_CANDIDATE_RADIUS_M * abs(k))
-        idx = np.asarray(idx).reshape(len(src), -1)
-        ok = np.isfinite(np.asarray(d).reshape(len(src), -1))
-        rows = np.repeat(np.arange(len(src)), idx.shape[1]).reshape(idx.shape)
-        cands.append((ref[idx[ok]] - src[rows[ok]]) / k)
-    cands = np.concatenate(cands)
-    if not trees:
-        return np.zeros(3)
-    score = np.zeros(len(cands))
-    for tree, _, k in trees:
-        moved = (sample[None, :, :] + k * cands[:, None, :]).reshape(-1, 3)
-        d, _ = tree.query(moved, k=1, distance_upper_bound=cfg.ransac_inlier_m)
-        score += np.isfinite(d).reshape(len(cands), len(sample)).sum(axis=1)
-    top = np.argsort(-score, kind="stable")[:cfg.top_k]
-    w = score[top]
-    if w.sum() <= 0:
-        return np.zeros(3)
-    return (cands[top] * w[:, None]).sum(axis=0) / w.sum()
+def _cap(cfg: SelfSupervisedLossConfig, offset: float) -> float | None:
+    return None if cfg.chamfer_cap_m is None else cfg.chamfer_cap_m * math.sqrt(abs(offset))
 
 
-def temporal_cluster_term(s, cfg: SelfSupervisedLossConfig, seed: int = 0) -> torch.Tensor:
+def multi_frame_chamfer(s, cfg: SelfSupervisedLossConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """(chamfer, dynamic chamfer), each the weighted sum over the window's frames / their number."""
+    frames = [s.next, *s.history]
+    total = dynamic_total = s.residual.sum() * 0.0
+    for i, f in enumerate(frames):
+        w = _frame_weight(f, i == 0, cfg)
+        moved = s.source + f.offset * s.residual
+        if cfg.chamfer_weight > 0:
+            total = total + w * chamfer(moved, f.index, _cap(cfg, f.offset), cfg.chamfer_squared)
+        if cfg.dynamic_chamfer_weight > 0 and has_dynamic(s.dynamic, f.dynamic, cfg.min_dynamic_points):
+            dynamic_total = dynamic_total + w * chamfer(moved[s.dynamic], f.dynamic_index, _cap(cfg, f.offset),
+                                                        cfg.chamfer_squared)
+    return total / len(frames), dynamic_total / len(frames)
+
+
+def _cosine(a: np.ndarray) -> np.ndarray:
+    """Pairwise cosine similarity of the rows of ``a``; 0 for a zero row (as torch's, eps 1e-8)."""
+    n = np.maximum(np.linalg.norm(a, axis=1), 1e-8)
+    return (a @ a.T) / (n[:, None] * n[None, :])
+
+
+def consensus_motion(candidates: np.ndarray, distances: np.ndarray, weights: np.ndarray,
+                     cfg: SelfSupervisedLossConfig) -> np.ndarray:
+    """The voted motion (3,) of one cluster from its candidates (C, 3): the last row is the network's
+    estimate (its weight ``weights[-1]``, its distance its norm), the others come from the frames."""
+    d_hat = (distances - distances.min()) / (distances.max() - distances.min() + 1e-6)
+    w = weights * (1.0 + d_hat)
+    inlier = _cosine(candidates) > cfg.ransac_cos_threshold
+    best = int(np.argmax(inlier.astype(np.float64) @ w))
+    sel = inlier[best]
+    denom = w[sel].sum()
+    return (w[sel, None] * candidates[sel]).sum(axis=0) / denom if denom > 1e-6 else candidates[best]
+
+
+def cluster_targets(s, cfg: SelfSupervisedLossConfig) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The voted motion of every dynamic cluster of P_{t−1}: (K, 3) float64 over the clustered points
+    (``s.cluster > 0``, in their order; NaN where a cluster got no candidate) and the member rows of
+    each cluster that has a target."""
     clustered = s.cluster > 0
-    if not bool(clustered.any()):
+    q = s.source[clustered]
+    c = s.cluster[clustered].cpu().numpy()
+    goal = np.full((len(c), 3), np.nan)
+    frames = [f for f in [s.next, *s.history] if len(f.points)]
+    if not len(c) or not frames:
+        return goal, []
+    q_np = q.detach().cpu().numpy().astype(np.float64)
+    r_np = s.residual[clustered].detach().cpu().numpy().astype(np.float64)
+    searched = []
+    for f in frames:
+        d2, idx = f.index.query(q)
+        cap = _cap(cfg, f.offset)
+        reach = np.ones(len(d2), dtype=bool) if cap is None else d2 <= cap * cap
+        searched.append((f, d2, idx, reach, f.points.detach().cpu().numpy().astype(np.float64)))
+    targeted = []
+    for cid in np.unique(c):
+        members = np.flatnonzero(c == cid)
+        if len(members) <= cfg.top_k:
+            continue
+        cands, dists, tws = [], [], []
+        for f, d2, idx, reach, pts in searched:
+            # the farthest points that still have a counterpart within the cap (see the module docstring)
+            near = members[reach[members]]
+            top = near[np.argsort(-d2[near], kind="stable")[:cfg.top_k]]
+            if not len(top):
+                continue
+            k = abs(f.offset)
+            cands.append((pts[idx[top]] - q_np[top]) / k * (1.0 if f.offset > 0 else -1.0))
+            dists.append(d2[top])
+            tws.append(np.full(len(top), cfg.time_decay ** k))
+        if not cands:
+            continue
+        net = r_np[members].mean(axis=0)
+        goal[members] = consensus_motion(np.concatenate([*cands, net[None]]),
+                                         np.concatenate([*dists, [np.linalg.norm(net)]]),
+                                         np.concatenate([*tws, [cfg.network_estimate_weight]]), cfg)
+        targeted.append(members)
+    return goal, targeted
+
+
+def temporal_cluster_term(s, cfg: SelfSupervisedLossConfig) -> torch.Tensor:
+    goal, targeted = cluster_targets(s, cfg)
+    if not targeted:
         return s.residual.sum() * 0.0
-    frames = [(f.points[f.dynamic].detach().cpu().numpy().astype(np.float64), f.offset)
-              for f in [s.next, *s.history] if f.offset != 0]
-    q_all = s.source[clustered]
-    r_all = s.residual[clustered]
-    c_all = s.cluster[clustered]
-    # SeFlow's candidate: the largest nearest-neighbour motion towards P_t of each cluster
-    nn_motion = (s.next.points[nearest(q_all + r_all.detach(), s.next.points)] - q_all) if len(s.next.points) \
-        else torch.zeros_like(q_all)
-    q_np = q_all.detach().cpu().numpy().astype(np.float64)
-    nn_np = nn_motion.detach().cpu().numpy().astype(np.float64)
-    c_np = c_all.cpu().numpy()
-    rng = np.random.default_rng(seed)
-    target = np.zeros_like(q_np)
-    for cid in np.unique(c_np):
-        m = c_np == cid
-        seed_cand = nn_np[m][np.argmax(np.linalg.norm(nn_np[m], axis=1))]
-        target[m] = consensus_motion(q_np[m], frames, seed_cand, cfg, rng)
-    target_t = torch.from_numpy(target).to(r_all.dtype).to(r_all.device)
-    return torch.linalg.vector_norm(r_all - target_t, dim=-1).mean()
+    r = s.residual[s.cluster > 0]
+    used = torch.from_numpy(np.isfinite(goal[:, 0])).to(r.device)
+    goal_t = torch.from_numpy(np.nan_to_num(goal)).to(r.dtype).to(r.device)
+    point_level = torch.nn.functional.mse_loss(r[used], goal_t[used])
+    cluster_level = torch.stack([torch.linalg.vector_norm(r[m] - goal_t[m], dim=-1).mean()
+                                 for m in (torch.from_numpy(x).to(r.device) for x in targeted)]).mean()
+    return point_level + cluster_level
 
 
 def teflow_terms(s, cfg: SelfSupervisedLossConfig) -> dict[str, torch.Tensor]:
+    ch, dyn = multi_frame_chamfer(s, cfg)
     return {
-        "chamfer": cfg.chamfer_weight * multi_frame_chamfer(s, cfg),
+        "chamfer": cfg.chamfer_weight * ch,
+        "dynamic_chamfer": cfg.dynamic_chamfer_weight * dyn,
         "static": cfg.static_weight * static_term(s.residual, s.dynamic),
-        "temporal_cluster": cfg.temporal_cluster_weight * temporal_cluster_term(s, cfg),
+        "temporal_cluster": cfg.cluster_weight * (temporal_cluster_term(s, cfg) if cfg.cluster_weight > 0
+                                                  else s.residual.sum() * 0.0),
     }

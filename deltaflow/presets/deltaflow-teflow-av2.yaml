@@ -1,10 +1,9 @@
 # ΔFlow (AV2 leaderboard model, SPEC §2.1) trained self-supervised with TeFlow's loss (SPEC §8):
-# multi-frame Chamfer, static, temporal cluster consistency; no ground-truth flow is read; run
-# `deltaflow label DATA/train` first. Validation scores ground truth where DATA/val has it.
-# Where the values come from: TeFlow trains the unchanged ΔFlow (5 frames), so model, batch and
-# schedule are ΔFlow's AV2 recipe (SPEC §4: Adam, warm-up to 2e-3 over 2 epochs, cosine to 2e-4,
-# clip 5); the epoch count (15) and the loss weights (1.0 each, history Chamfer 0.5) are our choice —
-# SPEC §8 gives the terms and the reference's cost (~20 h on 10 GPUs), not these values.
+# multi-frame Chamfer and dynamic Chamfer, static, temporal cluster vote; no ground-truth flow is read;
+# run `deltaflow label DATA/train` first. Validation scores ground truth where DATA/val has it.
+# Recipe: the TeFlow reference's training command — the unchanged ΔFlow (5 frames, 0.15 m voxels,
+# ±38.4 / ±3 m), the four loss weights 1.0, Adam at 2e-3 halved every 9 epochs (StepLR), 15 epochs,
+# batch 2 per GPU (the reference ran 8 GPUs: batch 16).
 model:
   name: deltaflow
   voxel_size: [0.15, 0.15, 0.15]
@@ -32,15 +31,15 @@ train:
     name: teflow
     self_supervised:
       chamfer_weight: 1.0
+      dynamic_chamfer_weight: 1.0
       static_weight: 1.0
-      temporal_cluster_weight: 1.0
-      history_chamfer_weight: 0.5
+      cluster_weight: 1.0
       chamfer_cap_m: 2.0
   optimizer: adam
   lr: 0.002
-  min_lr: 0.0002
-  lr_schedule: cosine
-  warmup_epochs: 2
+  lr_schedule: step
+  lr_step_epochs: 9
+  lr_step_gamma: 0.5
   max_epochs: 15
   gradient_clip: 5.0
   devices: auto

@@ -42,7 +42,10 @@ class TrainConfig(StrictModel):
     lr: float = Field(2e-3, gt=0, description="peak learning rate (after warm-up); the constant lr otherwise")
     min_lr: float = Field(2e-4, ge=0, description="cosine end value")
     weight_decay: float = Field(0.0, ge=0)
-    lr_schedule: Literal["cosine", "constant"] = "cosine"
+    lr_schedule: Literal["cosine", "constant", "step"] = "cosine"
+    lr_step_epochs: float = Field(
+        9.0, gt=0, description="step schedule: the lr is multiplied by lr_step_gamma every this many epochs")
+    lr_step_gamma: float = Field(0.5, gt=0, le=1, description="step schedule: the factor")
     warmup_epochs: float = Field(2.0, ge=0, description="linear warm-up length (cosine schedule only)")
     max_epochs: int = Field(21, ge=1)
     max_steps: int = Field(-1, description="> 0: stop after this many optimiser steps (the schedule spans them)")

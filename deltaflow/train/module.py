@@ -113,7 +113,9 @@ class SceneFlowModule(L.LightningModule):
         if self.trainer.max_steps > 0:
             total = min(total, self.trainer.max_steps)
         warmup = min(total, int(round(cfg.warmup_epochs * per_epoch))) if cfg.lr_schedule == "cosine" else 0
-        scheduler = build_scheduler(optimizer, total, warmup, cfg.lr, cfg.min_lr, cfg.lr_schedule)
+        step_size = max(1, int(round(cfg.lr_step_epochs * per_epoch)))
+        scheduler = build_scheduler(optimizer, total, warmup, cfg.lr, cfg.min_lr, cfg.lr_schedule, step_size,
+                                    cfg.lr_step_gamma)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
 
     def _train_batches_per_epoch(self) -> int:

@@ -127,6 +127,30 @@ def test_flip_and_height_offset_keep_ego_motion_consistent(tmp_path):
     assert a.labels.is_valid is s.labels.is_valid
 
 
+def test_yaw_rotation_turns_points_flows_and_ego_motion_together(tmp_path):
+    s = _sample(tmp_path)
+    cfg = AugmentConfig(height_offset_p=0.0, flip_x_p=0.0, flip_y_p=1.0, rotate_z_p=1.0, rotate_z_max_deg=90.0)
+    a = augment_sample(s, cfg, np.random.default_rng(3))
+    # recover θ from one point: y-flip, then a turn by θ
+    p0, p1 = s.frames[0].points[0].astype(np.float64), a.frames[0].points[0].astype(np.float64)
+    q = p0 * [1.0, -1.0, 1.0]
+    theta = np.arctan2(p1[1], p1[0]) - np.arctan2(q[1], q[0])
+    c, sn = np.cos(theta), np.sin(theta)
+    L = np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1]]) @ np.diag([1.0, -1.0, 1.0])
+    assert 1e-3 < abs(np.rad2deg(theta) % 360.0) and abs(((np.rad2deg(theta) + 180) % 360) - 180) <= 90.0
+    for f0, f1 in zip(s.frames, a.frames):
+        np.testing.assert_allclose(f1.points, f0.points.astype(np.float64) @ L.T, atol=1e-4)
+    T = relative_pose(s.frames[-1].pose, s.frames[-2].pose)
+    Ta = inverse_se3(a.frames[-1].pose) @ a.frames[-2].pose
+    np.testing.assert_allclose(ego_flow(Ta, a.frames[-2].points.astype(np.float64)),
+                               ego_flow(T, s.frames[-2].points.astype(np.float64)) @ L.T, atol=1e-4)
+    assert np.linalg.det(Ta[:3, :3]) == pytest.approx(1.0)
+    np.testing.assert_allclose(a.labels.flow_total, s.labels.flow_total.astype(np.float64) @ L.T, atol=1e-5)
+    # off by default: the default config leaves directions alone
+    b = augment_sample(s, AugmentConfig(height_offset_p=0.0, flip_x_p=0.0, flip_y_p=0.0), np.random.default_rng(3))
+    np.testing.assert_array_equal(b.frames[0].points, s.frames[0].points)
+
+
 def test_augmentation_is_seeded(tmp_path):
     write_log(tmp_path / "a.h5")
     cfg = AugmentConfig(jitter_sigma_m=0.01)

@@ -19,6 +19,14 @@ def test_warmup_then_cosine_to_min_lr():
     assert lr_at_step(7, 11, 2, 4e-3, 0.0, "constant") == 4e-3
 
 
+def test_step_schedule_halves_every_step_size():
+    # TeFlow's StepLR(step_size=9 epochs, gamma=0.5) at 3 steps per epoch: 27 steps per stage
+    lrs = [lr_at_step(s, 45 * 3, 0, 2e-3, 0.0, "step", step_size=27, gamma=0.5) for s in (0, 26, 27, 53, 54)]
+    assert lrs == pytest.approx([2e-3, 2e-3, 1e-3, 1e-3, 5e-4])
+    with pytest.raises(ValueError, match="step_size"):
+        lr_at_step(0, 10, 0, 1.0, 0.0, "step")
+
+
 def test_scheduler_drives_the_optimizer():
     opt = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=2e-3)
     sched = build_scheduler(opt, total_steps=5, warmup_steps=1, lr=2e-3, min_lr=2e-4, schedule="cosine")

@@ -110,7 +110,10 @@ def test_presets_hold_the_recipes():
                                                 w.cluster_weight, w.chamfer_cap_m) == (1.0, 1.0, 1.0, 1.0, 2.0)
     assert (se.train.lr, se.train.lr_schedule, se.train.max_epochs) == (2e-4, "constant", 9)
     assert te.train.loss.name == "teflow" and te.model.voxel_size == (0.15,) * 3
-    assert (te.train.lr, te.train.min_lr, te.train.warmup_epochs) == (2e-3, 2e-4, 2)
+    wt = te.train.loss.self_supervised
+    assert (wt.chamfer_weight, wt.dynamic_chamfer_weight, wt.static_weight, wt.cluster_weight) == (1.0,) * 4
+    assert (te.train.lr, te.train.lr_schedule, te.train.lr_step_epochs, te.train.lr_step_gamma,
+            te.train.max_epochs) == (2e-3, "step", 9, 0.5, 15)
     assert small.train.loss.name == "teflow" and small.data.val is None and small.train.accelerator == "cpu"
 
 
