@@ -166,7 +166,7 @@ def main() -> int:
     ap.add_argument("--variants", default=",".join(VARIANTS),
                     help=f"comma-separated subset of {', '.join(VARIANTS)} to train (the budget is split over them)")
     ap.add_argument("--eval-frames", type=int, default=40, help="held-out frames scored per variant")
-    ap.add_argument("--calibrate-steps", type=int, default=6, help="timed steps per variant")
+    ap.add_argument("--calibrate-steps", type=int, default=12, help="timed steps per variant (after 2 untimed)")
     ap.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
                     help="config override for every variant, e.g. data.augment.rotate_z_p=0.5 (repeatable)")
     ap.add_argument("--child-train", help=argparse.SUPPRESS)
