@@ -35,7 +35,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 import train_synthetic  # noqa: E402
-from train_synthetic import evaluate, peak_rss_mib, prepare_data  # noqa: E402
+from train_synthetic import peak_rss_mib, prepare_data  # noqa: E402
 
 VARIANTS = {   # name → (preset, overrides)
     "seflow_5f": ("deltaflow-seflow-cpu-small", []),
@@ -212,34 +212,8 @@ def main() -> int:
           f"(within 35 m: {labels['precision_35m']:.3f} / {labels['recall_35m']:.3f}), load {os.getloadavg()}",
           flush=True)
 
-    step_s = {}
-    for name in variants:
-        res = run_child(["--child-calibrate", name], args, timeout=900)
-        if not res:
-            raise RuntimeError(f"calibration of {name} failed")
-        step_s[name] = res["step_s"]
-    steps = args.steps or max(5, int(args.minutes * 60.0 * 0.85 / sum(step_s.values())))
-    print(f"[calibrate] s/step {json.dumps({k: round(v, 2) for k, v in step_s.items()})} → {steps} steps each",
-          flush=True)
-    training = {}
-    for name in variants:
-        cap = 2.0 * steps * step_s[name] + 60
-        res = run_child(["--child-train", name, "--child-steps", str(steps), "--child-seconds", str(cap)], args,
-                        timeout=cap + 300)
-        training[name] = res
-        if res:
-            print(f"[{name}] {res['steps']} steps in {res['train_s']:.0f} s ({res['step_s_mean']:.2f} s/step), "
-                  f"peak RSS {res['peak_rss_mib']:.0f} MiB, last loss {res['final_loss']:.4f}", flush=True)
-
-    results = {"ego_motion": evaluate(out, None, args.eval_frames)}
-    for name in variants:
-        if training.get(name):
-            results[name] = evaluate(out, name, args.eval_frames)
-    for name, r in results.items():
-        d = r["dynamic"]
-        print(f"[eval] {name:14s} three-way {r['threeway_mean']:.4f} m  dynamic mean {r['dynamic_mean']:.4f}  "
-              f"CAR {d['CAR']:.3f} OTHER {d['OTHER_VEHICLES']:.3f} PED {d['PEDESTRIAN']:.3f} "
-              f"VRU {d['WHEELED_VRU']:.3f}  ({r['frames']} frames)", flush=True)
+    steps, training, results = train_synthetic.train_and_score(variants, args, out, run_child, min_steps=5,
+                                                               name_width=14)
     summary = {name: {"threeway_mean": r["threeway_mean"], "dynamic_mean": r["dynamic_mean"], "dynamic": r["dynamic"]}
                for name, r in results.items()}
     ratios = {}

@@ -189,6 +189,43 @@ def evaluate(out: Path, name: str | None, max_frames: int) -> dict:
             "frames": int(ev.num_frames), "eval_s": time.time() - t}
 
 
+def train_and_score(names: list[str], args, out: Path, run_child_fn, min_steps: int,
+                    name_width: int) -> tuple[int, dict, dict]:
+    """Calibrate each variant's step time in a child, train them all the same number of steps (from
+    ``args.steps``, else fitted to ``args.minutes`` together), then score ego-motion flow and each trained
+    variant on the held-out logs. ``run_child_fn(extra, args, timeout)`` runs the calling benchmark's
+    children. Returns (steps, training results by name, scores by name)."""
+    step_s = {}
+    for name in names:
+        res = run_child_fn(["--child-calibrate", name], args, timeout=900)
+        if not res:
+            raise RuntimeError(f"calibration of {name} failed")
+        step_s[name] = res["step_s"]
+    steps = args.steps or max(min_steps, int(args.minutes * 60.0 * 0.85 / sum(step_s.values())))
+    print(f"[calibrate] s/step {json.dumps({k: round(v, 2) for k, v in step_s.items()})} → {steps} steps each",
+          flush=True)
+    training = {}
+    for name in names:
+        cap = 2.0 * steps * step_s[name] + 60  # a loaded machine may slow a run: cap it, keep the schedule
+        res = run_child_fn(["--child-train", name, "--child-steps", str(steps), "--child-seconds", str(cap)], args,
+                           timeout=cap + 300)
+        training[name] = res
+        if res:
+            print(f"[{name}] {res['steps']} steps in {res['train_s']:.0f} s ({res['step_s_mean']:.2f} s/step), "
+                  f"peak RSS {res['peak_rss_mib']:.0f} MiB, last loss {res['final_loss']:.4f}", flush=True)
+
+    results = {"ego_motion": evaluate(out, None, args.eval_frames)}
+    for name in names:
+        if training.get(name):
+            results[name] = evaluate(out, name, args.eval_frames)
+    for name, r in results.items():
+        d = r["dynamic"]
+        print(f"[eval] {name:{name_width}s} three-way {r['threeway_mean']:.4f} m  dynamic mean {r['dynamic_mean']:.4f}  "
+              f"CAR {d['CAR']:.3f} OTHER {d['OTHER_VEHICLES']:.3f} PED {d['PEDESTRIAN']:.3f} "
+              f"VRU {d['WHEELED_VRU']:.3f}  ({r['frames']} frames)", flush=True)
+    return steps, training, results
+
+
 def child(args) -> int:
     out = Path(args.out)
     if args.child_train:
@@ -263,34 +300,7 @@ def main() -> int:
 
     # Every variant trains the same number of steps (a fair comparison of frames and losses); the
     # count is set from measured step times so that all three fit in the budget.
-    step_s = {}
-    for name in VARIANTS:
-        res = run_child(["--child-calibrate", name], args, timeout=900)
-        if not res:
-            raise RuntimeError(f"calibration of {name} failed")
-        step_s[name] = res["step_s"]
-    steps = args.steps or max(10, int(args.minutes * 60.0 * 0.85 / sum(step_s.values())))
-    print(f"[calibrate] s/step {json.dumps({k: round(v, 2) for k, v in step_s.items()})} → {steps} steps each",
-          flush=True)
-    training = {}
-    for name in VARIANTS:
-        cap = 2.0 * steps * step_s[name] + 60  # a loaded machine may slow a run: cap it, keep the schedule
-        res = run_child(["--child-train", name, "--child-steps", str(steps), "--child-seconds", str(cap)], args,
-                        timeout=cap + 300)
-        training[name] = res
-        if res:
-            print(f"[{name}] {res['steps']} steps in {res['train_s']:.0f} s ({res['step_s_mean']:.2f} s/step), "
-                  f"peak RSS {res['peak_rss_mib']:.0f} MiB, last loss {res['final_loss']:.4f}", flush=True)
-
-    results = {"ego_motion": evaluate(out, None, args.eval_frames)}
-    for name in VARIANTS:
-        if training.get(name):
-            results[name] = evaluate(out, name, args.eval_frames)
-    for name, r in results.items():
-        d = r["dynamic"]
-        print(f"[eval] {name:26s} three-way {r['threeway_mean']:.4f} m  dynamic mean {r['dynamic_mean']:.4f}  "
-              f"CAR {d['CAR']:.3f} OTHER {d['OTHER_VEHICLES']:.3f} PED {d['PEDESTRIAN']:.3f} "
-              f"VRU {d['WHEELED_VRU']:.3f}  ({r['frames']} frames)", flush=True)
+    steps, training, results = train_and_score(list(VARIANTS), args, out, run_child, min_steps=10, name_width=26)
 
     profiles = []
     for preset in args.profile_presets:
