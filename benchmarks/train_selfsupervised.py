@@ -72,8 +72,11 @@ def label_and_score(h5_dir: Path) -> dict:
                 label = r.read(ts, schema.SSL_DYNAMIC).astype(bool)
                 for key, m in (("all", keep), ("35m", keep & (np.abs(p[:, :2]).max(axis=1) <= 35.0))):
                     counts[key] += [(label & truth & m).sum(), (label & ~truth & m).sum(), (~label & truth & m).sum()]
+    # a cached log carries the seconds its labelling took (older files do not: left out of the figure)
+    timed = [s for s in summaries if s.seconds > 0]
     out = {"sweeps": int(sum(s.sweeps for s in summaries)),
-           "seconds_per_sweep": (sum(s.seconds for s in done) / max(1, sum(s.sweeps for s in done))) if done else None,
+           "seconds_per_sweep": (sum(s.seconds for s in timed) / sum(s.sweeps for s in timed)) if timed else None,
+           "sweeps_timed": int(sum(s.sweeps for s in timed)), "cached_logs": len(summaries) - len(done),
            "wall_s": wall, "clusters": int(sum(s.clusters for s in done)),
            "dynamic_share": float(sum(s.dynamic_points for s in done) / max(1, sum(s.points for s in done)))}
     for key, (tp, fp, fn) in counts.items():
@@ -111,20 +114,8 @@ def calibrate(name: str, out: Path, seed: int, steps: int) -> dict:
     loader = torch.utils.data.DataLoader(ds, batch_size=cfg.data.batch_size, shuffle=True,
                                          num_workers=cfg.data.num_workers, generator=torch.Generator().manual_seed(seed),
                                          collate_fn=collate)
-    opt = torch.optim.Adam(module.parameters(), lr=1e-4)
-    module.train()
-    times, it = [], iter(loader)
-    for _ in range(steps + 2):
-        t = time.perf_counter()
-        batch = next(it, None)
-        if batch is None:
-            break
-        out = module.compute_loss(module.model(batch.frames), batch)
-        opt.zero_grad()
-        out.total.backward()
-        opt.step()
-        times.append(time.perf_counter() - t)
-    return {"variant": name, "step_s": float(np.median(times[2:] or times))}
+    times = train_synthetic._time_steps(module, loader, max(1, steps) + 2)
+    return {"variant": name, "step_s": float(np.median(times[2:]))}
 
 
 def train_variant(name: str, out: Path, steps: int, seconds_cap: float, seed: int) -> dict:
@@ -207,7 +198,10 @@ def main() -> int:
         prepare_data(out, args.seed, args.train_logs, args.heldout_logs, args.frames_per_log, args.heldout_frames,
                      args.sim_preset)
     labels = label_and_score(out / "h5" / "train")
-    per_sweep = "cached" if labels["seconds_per_sweep"] is None else f"{labels['seconds_per_sweep']:.3f} s/sweep"
+    per_sweep = ("not timed (labelled before timings were recorded)" if labels["seconds_per_sweep"] is None
+                 else f"{labels['seconds_per_sweep']:.3f} s/sweep")
+    if labels["cached_logs"]:
+        per_sweep += f", {labels['cached_logs']} logs labelled by an earlier run"
     print(f"[label] {labels['sweeps']} sweeps, {per_sweep}, DUFOMap dynamic precision {labels['precision']:.3f} recall {labels['recall']:.3f} "
           f"(within 35 m: {labels['precision_35m']:.3f} / {labels['recall_35m']:.3f}), load {os.getloadavg()}",
           flush=True)
@@ -231,7 +225,9 @@ def main() -> int:
                            "overrides": args.override,
                            "train_logs": args.train_logs, "frames_per_log": args.frames_per_log,
                            "heldout_logs": args.heldout_logs, "heldout_frames": args.heldout_frames,
-                           "eval_frames": args.eval_frames, "wall_s": time.time() - t_start,
+                           "eval_frames": args.eval_frames,
+                           "train_s_total": sum(r["train_s"] for r in training.values() if r),
+                           "wall_s": time.time() - t_start,
                            "loadavg": os.getloadavg()}
     print(json.dumps(summary, allow_nan=True))
     return 0

@@ -67,7 +67,8 @@ def run_config(overrides: list[str]):
 
 
 def _time_steps(module, loader, steps: int) -> list[float]:
-    """Seconds per optimiser step on real batches: loading + collate, forward, loss, backward, Adam."""
+    """Seconds per optimiser step on real batches: loading + collate, forward, loss, backward, Adam.
+    The loader starts over when it runs out (a small training set has fewer batches than ``steps``)."""
     opt = torch.optim.Adam(module.parameters(), lr=1e-4)
     times = []
     module.train()
@@ -76,8 +77,11 @@ def _time_steps(module, loader, steps: int) -> list[float]:
         t = time.perf_counter()
         batch = next(it, None)
         if batch is None:
-            break
-        out = module.loss_fn(module.model(batch.frames), batch.labels, batch.frame_interval_s)
+            it = iter(loader)
+            batch = next(it, None)
+            if batch is None:
+                raise RuntimeError("the training set has no samples to time a step on")
+        out = module.compute_loss(module.model(batch.frames), batch)
         opt.zero_grad()
         out.total.backward()
         opt.step()
@@ -105,7 +109,9 @@ def calibrate(name: str, out: Path, seed: int) -> dict:
     probe = SceneFlowModule(cfg.to_dict())
     ds = SceneFlowDataset(out / "h5" / "train", cfg.model_config_obj().num_frames)
     # Random batches: the first frames of a log repeat their history and run faster than the rest.
+    # the preset's loader workers, as in training: loading overlaps the step there
     loader = torch.utils.data.DataLoader(ds, batch_size=cfg.data.batch_size, shuffle=True,
+                                         num_workers=cfg.data.num_workers,
                                          generator=torch.Generator().manual_seed(seed), collate_fn=collate)
     return {"variant": name, "step_s": float(np.median(_time_steps(probe, loader, 15)[3:]))}
 
@@ -201,7 +207,10 @@ def train_and_score(names: list[str], args, out: Path, run_child_fn, min_steps: 
         if not res:
             raise RuntimeError(f"calibration of {name} failed")
         step_s[name] = res["step_s"]
-    steps = args.steps or max(min_steps, int(args.minutes * 60.0 * 0.85 / sum(step_s.values())))
+    # The whole budget goes to training (calibration and scoring are outside it, and reported). The
+    # calibrated step times are those of untrained models, whose self-supervised losses run slower than
+    # later on (TeFlow: 1.45 s/step calibrated, 1.17 s/step over a run), so a run ends early, not late.
+    steps = args.steps or max(min_steps, int(args.minutes * 60.0 / sum(step_s.values())))
     print(f"[calibrate] s/step {json.dumps({k: round(v, 2) for k, v in step_s.items()})} → {steps} steps each",
           flush=True)
     training = {}

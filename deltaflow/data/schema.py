@@ -44,6 +44,7 @@ SSL_CLUSTER = "label"                    # (N,) int32 HDBSCAN cluster of the dyn
 SSL_VERSION = 1                          # 1: DUFOMap + component vote + HDBSCAN of the dynamic points
 ATTR_SSL_VERSION = "ssl_label_version"
 ATTR_SSL_OPTIONS = "ssl_label_options"   # JSON string
+ATTR_SSL_SECONDS = "ssl_label_seconds"   # float: wall seconds the labelling of this log took (absent before)
 
 # Index files written beside the logs (the reference's names): lists of [log_id, timestamp str].
 INDEX_ALL = "index_total.pkl"

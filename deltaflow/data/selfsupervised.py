@@ -245,10 +245,13 @@ def label_log(path: str | Path, config: LabelConfig | None = None, overwrite: bo
         if not overwrite and is_labelled(r, config):
             if progress is not None:
                 progress.update(len(r.group_keys))
-            return LogLabelSummary(path=path, sweeps=len(r.group_keys), skipped=True)
+            # the time it took when it was labelled, so that a resumed run can still report it
+            return LogLabelSummary(path=path, sweeps=len(r.group_keys), skipped=True,
+                                   seconds=float(r.attrs.get(schema.ATTR_SSL_SECONDS, 0.0)))
     frames, summary, options = compute_log_labels(path, config, progress)
     add_datasets(path, frames, overwrite=True,
-                 attrs={schema.ATTR_SSL_VERSION: schema.SSL_VERSION, schema.ATTR_SSL_OPTIONS: options})
+                 attrs={schema.ATTR_SSL_VERSION: schema.SSL_VERSION, schema.ATTR_SSL_OPTIONS: options,
+                        schema.ATTR_SSL_SECONDS: summary.seconds})
     return summary
 
 

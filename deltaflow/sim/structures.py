@@ -70,7 +70,9 @@ def _kerbs(b, side: float, a: float, c: float) -> None:
     width = KERB_L[1] - KERB_L[0]
     while s < c - 0.5:
         piece = min(KERB_PIECE_M, c - s)
-        blocked = next((x for x in openings if s - CROSSWALK_HALF_M < x < s + piece + CROSSWALK_HALF_M), None)
+        # `s < x + half`, the very sum that `s = x + half` below assigns: `s - half < x` may hold again
+        # after it by one ulp and loop forever (seen with seed 1000)
+        blocked = next((x for x in openings if s < x + CROSSWALK_HALF_M and x < s + piece + CROSSWALK_HALF_M), None)
         if blocked is not None:
             if blocked - CROSSWALK_HALF_M > s + 0.5:
                 piece = blocked - CROSSWALK_HALF_M - s

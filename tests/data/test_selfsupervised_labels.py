@@ -152,8 +152,10 @@ def test_labels_are_versioned_written_atomically_and_resumed(tmp_path):
         assert opts["cluster_epsilon_m"] == 0.7 and opts["resolution_m"] == 0.2
         assert int(r.attrs[schema.ATTR_SCHEMA_VERSION]) == schema.SCHEMA_VERSION   # still a schema-2 file
         before = {ts: r.read(ts, schema.SSL_DYNAMIC) for ts in r.timestamps}
+        assert float(r.attrs[schema.ATTR_SSL_SECONDS]) == first[0].seconds > 0
     again = label_logs(tmp_path, cfg, progress=False)
     assert again[0].skipped                                     # same options: resume skips it
+    assert again[0].seconds == first[0].seconds                 # … and still reports what labelling took
     other = label_logs(tmp_path, cfg.model_copy(update={"vote_min_fraction": None}), progress=False)
     assert not other[0].skipped                                 # other options: labelled again
     with open_log(path) as r:
