@@ -229,7 +229,7 @@ def main() -> int:
                            "train_s_total": sum(r["train_s"] for r in training.values() if r),
                            "wall_s": time.time() - t_start,
                            "loadavg": os.getloadavg()}
-    print(json.dumps(summary, allow_nan=True))
+    print(train_synthetic.json_line(summary))
     return 0
 
 

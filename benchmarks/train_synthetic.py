@@ -66,6 +66,21 @@ def run_config(overrides: list[str]):
     return load_run_config(PRESET, overrides)
 
 
+def json_line(obj) -> str:
+    """``obj`` as one line of strict JSON: a NaN or infinite figure (a class absent from the held-out
+    frames) becomes null."""
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    return json.dumps(clean(obj), allow_nan=False)
+
+
 def _time_steps(module, loader, steps: int) -> list[float]:
     """Seconds per optimiser step on real batches: loading + collate, forward, loss, backward, Adam.
     The loader starts over when it runs out (a small training set has fewer batches than ``steps``)."""
@@ -109,9 +124,7 @@ def calibrate(name: str, out: Path, seed: int) -> dict:
     probe = SceneFlowModule(cfg.to_dict())
     ds = SceneFlowDataset(out / "h5" / "train", cfg.model_config_obj().num_frames)
     # Random batches: the first frames of a log repeat their history and run faster than the rest.
-    # the preset's loader workers, as in training: loading overlaps the step there
     loader = torch.utils.data.DataLoader(ds, batch_size=cfg.data.batch_size, shuffle=True,
-                                         num_workers=cfg.data.num_workers,
                                          generator=torch.Generator().manual_seed(seed), collate_fn=collate)
     return {"variant": name, "step_s": float(np.median(_time_steps(probe, loader, 15)[3:]))}
 
@@ -196,21 +209,21 @@ def evaluate(out: Path, name: str | None, max_frames: int) -> dict:
 
 
 def train_and_score(names: list[str], args, out: Path, run_child_fn, min_steps: int,
-                    name_width: int) -> tuple[int, dict, dict]:
+                    name_width: int, budget_share: float = 1.0) -> tuple[int, dict, dict]:
     """Calibrate each variant's step time in a child, train them all the same number of steps (from
-    ``args.steps``, else fitted to ``args.minutes`` together), then score ego-motion flow and each trained
-    variant on the held-out logs. ``run_child_fn(extra, args, timeout)`` runs the calling benchmark's
-    children. Returns (steps, training results by name, scores by name)."""
+    ``args.steps``, else fitted to ``budget_share`` of ``args.minutes`` together), then score ego-motion
+    flow and each trained variant on the held-out logs. ``run_child_fn(extra, args, timeout)`` runs the
+    calling benchmark's children. Returns (steps, training results by name, scores by name)."""
     step_s = {}
     for name in names:
         res = run_child_fn(["--child-calibrate", name], args, timeout=900)
         if not res:
             raise RuntimeError(f"calibration of {name} failed")
         step_s[name] = res["step_s"]
-    # The whole budget goes to training (calibration and scoring are outside it, and reported). The
-    # calibrated step times are those of untrained models, whose self-supervised losses run slower than
-    # later on (TeFlow: 1.45 s/step calibrated, 1.17 s/step over a run), so a run ends early, not late.
-    steps = args.steps or max(min_steps, int(args.minutes * 60.0 / sum(step_s.values())))
+    # Calibration and scoring are outside the budget (and reported). The calibrated step times are those
+    # of untrained models, whose self-supervised losses run slower than later on (TeFlow: 1.45 s/step
+    # calibrated, 1.17 s/step over a run), so the training ends early rather than late.
+    steps = args.steps or max(min_steps, int(args.minutes * 60.0 * budget_share / sum(step_s.values())))
     print(f"[calibrate] s/step {json.dumps({k: round(v, 2) for k, v in step_s.items()})} → {steps} steps each",
           flush=True)
     training = {}
@@ -309,7 +322,9 @@ def main() -> int:
 
     # Every variant trains the same number of steps (a fair comparison of frames and losses); the
     # count is set from measured step times so that all three fit in the budget.
-    steps, training, results = train_and_score(list(VARIANTS), args, out, run_child, min_steps=10, name_width=26)
+    # 85 % of the budget to training, as when the README's figures of this benchmark were measured
+    steps, training, results = train_and_score(list(VARIANTS), args, out, run_child, min_steps=10, name_width=26,
+                                               budget_share=0.85)
 
     profiles = []
     for preset in args.profile_presets:
@@ -328,7 +343,7 @@ def main() -> int:
                            "heldout_logs": args.heldout_logs, "frames_per_log": args.frames_per_log,
                            "heldout_frames": args.heldout_frames,
                            "eval_frames": args.eval_frames, "preset": PRESET, "wall_s": time.time() - t_start}
-    print(json.dumps(summary, allow_nan=True))
+    print(json_line(summary))
     return 0
 
 
