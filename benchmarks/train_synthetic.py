@@ -67,18 +67,10 @@ def run_config(overrides: list[str]):
 
 
 def json_line(obj) -> str:
-    """``obj`` as one line of strict JSON: a NaN or infinite figure (a class absent from the held-out
-    frames) becomes null."""
-    def clean(x):
-        if isinstance(x, float) and not math.isfinite(x):
-            return None
-        if isinstance(x, dict):
-            return {k: clean(v) for k, v in x.items()}
-        if isinstance(x, (list, tuple)):
-            return [clean(v) for v in x]
-        return x
+    """``obj`` as one line of strict JSON: a NaN figure (a class absent from the held-out frames) is null."""
+    from deltaflow.metrics.report import nan_to_none
 
-    return json.dumps(clean(obj), allow_nan=False)
+    return json.dumps(nan_to_none(obj), allow_nan=False)
 
 
 def _time_steps(module, loader, steps: int) -> list[float]:

@@ -65,19 +65,20 @@ def format_bucket_table(table: dict, frame_rate_hz: float = 10.0) -> str:
     return _table(["speed"] + [_SHORT[c] for c in META_CLASSES], rows) if rows else "(no points)"
 
 
-def _nan_to_none(x):
+def nan_to_none(x):
+    """``x`` (nested dicts, lists, numbers) with every NaN or infinite float as None: strict JSON's null."""
     if isinstance(x, float) and not math.isfinite(x):
         return None
     if isinstance(x, dict):
-        return {k: _nan_to_none(v) for k, v in x.items()}
+        return {k: nan_to_none(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_nan_to_none(v) for v in x]
+        return [nan_to_none(v) for v in x]
     return x
 
 
 def write_json(res: dict, path: str | Path, extra: dict | None = None) -> Path:
     """The whole result dict (plus ``extra``, e.g. the command line) as strict JSON (NaN → null)."""
-    payload = _nan_to_none({**(extra or {}), **res})
+    payload = nan_to_none({**(extra or {}), **res})
     return write_text(Path(path), json.dumps(payload, indent=2, allow_nan=False) + "\n")
 
 
