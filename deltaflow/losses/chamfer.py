@@ -55,7 +55,8 @@ def nearest(query: torch.Tensor, ref: torch.Tensor | CloudIndex) -> torch.Tensor
 
 def _one_way(src: torch.Tensor, tgt: CloudIndex, cap_m: float | None, squared: bool) -> torch.Tensor:
     """Mean over ``src`` of the (squared) distance to the nearest ``tgt`` point, over the pairs within
-    ``cap_m``; 0 (still differentiable) when there are none."""
+    ``cap_m``; 0 (still differentiable) when there are none. The gradient reaches whichever of ``src``
+    and ``tgt.points`` has one, through the matched pairs."""
     _, idx = tgt.query(src, cap_m)
     keep = torch.from_numpy(idx < len(tgt)).to(src.device)
     if not bool(keep.any()):
@@ -76,13 +77,5 @@ def chamfer(src: torch.Tensor, tgt: torch.Tensor | CloudIndex, cap_m: float | No
     tgt_index = tgt if isinstance(tgt, CloudIndex) else CloudIndex(tgt)
     if len(src) == 0 or len(tgt_index) == 0:
         return src.sum() * 0.0
-    forward = _one_way(src, tgt_index, cap_m, squared)
-    # backward: the target points are constants, the gradient reaches src through the matched pairs
-    src_index = CloudIndex(src)
-    _, idx = src_index.query(tgt_index.points, cap_m)
-    ok = idx < len(src)
-    if not ok.any():
-        return forward
-    diff = tgt_index.points[torch.from_numpy(ok).to(src.device)] - src[torch.from_numpy(idx[ok]).to(src.device)]
-    d2 = (diff ** 2).sum(dim=-1)
-    return forward + (d2 if squared else d2.clamp(min=1e-12).sqrt()).mean()
+    # backward: from the target points (constants) to their nearest moved points
+    return _one_way(src, tgt_index, cap_m, squared) + _one_way(tgt_index.points, CloudIndex(src), cap_m, squared)
