@@ -15,7 +15,8 @@ from scipy.spatial.transform import Rotation
 from deltaflow.geometry import inverse_se3, se3_from_rt, transform_points
 from deltaflow.sim.config import LidarConfig, LidarUnitConfig
 from deltaflow.sim.raycast import ray_plane, ray_vertical_cylinder, ray_yaw_box
-from deltaflow.sim.scene import GROUND_ID, Scene, car_parts
+from deltaflow.sim.scene import GROUND_ID, Scene
+from deltaflow.sim.vehicle_shapes import SHAPE_PARTS, vehicle_parts
 
 TWO_PI = 2.0 * np.pi
 _SWEEP_START_AZIMUTH = np.pi   # the spin starts facing backwards and turns clockwise (seen from above)
@@ -240,8 +241,8 @@ def _cast_unit(scene, cfg, unit, city_SE3_ego, ego_SE3_city, t_s, rng):
             if agent.shape == "cylinder":
                 base = c_ray - np.array([0.0, 0.0, half[2]])
                 return ray_vertical_cylinder(origin, d, base, float(half[0]), float(agent.size_lwh[2]))
-            if agent.shape == "car":
-                return _ray_car(origin, d, c_ray, yaw_ray, agent.size_lwh)
+            if agent.shape in SHAPE_PARTS:
+                return _ray_parts(origin, d, c_ray, yaw_ray, vehicle_parts(agent.shape, agent.size_lwh))
             return ray_yaw_box(origin, d, c_ray, yaw_ray, half)
 
         cast(scene.agent_id(i), center, radius, fn, agent.surface.porosity, upright=(float(half[2]), radius_xy))
@@ -288,13 +289,14 @@ def _apply_relief(g, origin, flat, hits) -> None:
     hits.t.reshape(-1)[f] = t_f
 
 
-def _ray_car(origin, dirs, center, yaw, size_lwh):
-    """Nearest hit on a vehicle's body and cabin (both yaw boxes of one rigid object)."""
+def _ray_parts(origin, dirs, center, yaw, parts):
+    """Nearest hit on a vehicle's parts (yaw boxes of one rigid object, offsets in its frame)."""
     yaw = np.asarray(yaw, dtype=np.float64)
     heading = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=-1)
+    left = np.stack([-np.sin(yaw), np.cos(yaw), np.zeros_like(yaw)], axis=-1)
     best_t, best_cos = None, None
-    for offset, half in car_parts(size_lwh):
-        c = center + offset[0] * heading + np.array([0.0, 0.0, offset[2]])
+    for offset, half in parts:
+        c = center + offset[0] * heading + offset[1] * left + np.array([0.0, 0.0, offset[2]])
         t, cos = ray_yaw_box(origin, dirs, c, yaw, half)
         if best_t is None:
             best_t, best_cos = t, cos

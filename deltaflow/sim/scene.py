@@ -1,7 +1,8 @@
 """The synthetic world: a ground plane, static structures, agents with trajectories, and the ego.
 
 Everything is in the city frame (metres, z up). Agents and static structures are upright
-(yaw-only) boxes or vertical cylinders; vehicles are a body box with a shorter cabin on top. The
+(yaw-only) boxes or vertical cylinders; vehicles are unions of boxes (``vehicle_shapes``: a car's
+body and cabin; a truck's cab, cargo box and wheels; a bus's arches, pillars and glass). The
 ground is a gently sloped plane, so the map's ground-height raster is exact up to its cell size. The
 ego body rests on that plane and pitches and rolls on its suspension (as real AV2 poses do), so its
 sensors see the ground from a slightly different attitude every sweep. Object id 0 is the ground, 1..A the agents in
@@ -119,24 +120,6 @@ class BodyMotion:
 FULL_BODY_MOTION_SPEED_MPS = 6.0
 
 
-# Vehicle shape ("car"): a body box of the full length and this share of the height, with a cabin of
-# CABIN_LENGTH_SHARE of the length on top, set back by CABIN_SETBACK_SHARE of the length.
-BODY_HEIGHT_SHARE = 0.55
-CABIN_LENGTH_SHARE = 0.55
-CABIN_SETBACK_SHARE = 0.1
-
-
-def car_parts(size_lwh: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
-    """((offset, half) of the body, (offset, half) of the cabin): offsets from the shape centre, object frame."""
-    l, w, h = (float(v) for v in size_lwh)
-    body_h = BODY_HEIGHT_SHARE * h
-    body = (np.array([0.0, 0.0, -0.5 * h + 0.5 * body_h]), np.array([0.5 * l, 0.5 * w, 0.5 * body_h]))
-    cabin_l, cabin_h = CABIN_LENGTH_SHARE * l, h - body_h
-    cabin = (np.array([-CABIN_SETBACK_SHARE * l, 0.0, 0.5 * h - 0.5 * cabin_h]),
-             np.array([0.5 * cabin_l, 0.5 * w * 0.92, 0.5 * cabin_h]))
-    return body, cabin
-
-
 @dataclass
 class Agent:
     """An annotated object. Its physical shape sits ``clearance_m`` above the ground under its centre."""
@@ -144,7 +127,7 @@ class Agent:
     track_uuid: str
     category: str
     size_lwh: np.ndarray          # physical shape (3,), metres; cylinders have l = w = diameter
-    shape: str                    # "box" | "cylinder" | "car" (body + cabin, see car_parts)
+    shape: str                    # "box" | "cylinder" | a vehicle of vehicle_shapes.SHAPE_PARTS ("car", "bus", …)
     clearance_m: float
     trajectory: Trajectory
     surface: SurfaceProps

@@ -43,8 +43,8 @@ class CategorySpec:
 CATEGORIES: dict[str, CategorySpec] = {
     "REGULAR_VEHICLE": CategorySpec((4.2, 1.8, 1.4), (5.0, 2.0, 1.8), (5.0, 14.0), "car", 0.25, (20, 120)),
     "LARGE_VEHICLE": CategorySpec((5.5, 2.1, 2.2), (7.0, 2.4, 2.8), (5.0, 12.0), "car", 0.30, (20, 100)),
-    "BUS": CategorySpec((11.0, 2.5, 3.0), (12.5, 2.6, 3.3), (5.0, 11.0), "box", 0.30, (30, 110)),
-    "BOX_TRUCK": CategorySpec((6.5, 2.3, 3.0), (8.5, 2.5, 3.5), (5.0, 12.0), "box", 0.30, (40, 120)),
+    "BUS": CategorySpec((11.0, 2.5, 3.0), (12.5, 2.6, 3.3), (5.0, 11.0), "bus", 0.30, (30, 110)),
+    "BOX_TRUCK": CategorySpec((6.5, 2.3, 3.0), (8.5, 2.5, 3.5), (5.0, 12.0), "box_truck", 0.30, (40, 120)),
     "PEDESTRIAN": CategorySpec((0.5, 0.5, 1.55), (0.6, 0.6, 1.9), (0.8, 1.8), "cylinder", 0.15, (10, 45)),
     "BICYCLIST": CategorySpec((1.7, 0.6, 1.6), (1.9, 0.7, 1.8), (3.0, 7.0), "box", 0.15, (15, 60)),
     "MOTORCYCLIST": CategorySpec((2.0, 0.8, 1.5), (2.3, 0.9, 1.7), (6.0, 14.0), "box", 0.15, (20, 90)),

@@ -8,7 +8,8 @@ import pytest
 from deltaflow.geometry import inverse_se3, transform_points
 from deltaflow.sim.config import SceneConfig
 from deltaflow.sim.lidar import cast_sweep
-from deltaflow.sim.scene import GroundPlane, car_parts
+from deltaflow.sim.scene import GroundPlane
+from deltaflow.sim.vehicle_shapes import car_parts
 from deltaflow.sim.streets import generate_street_scene
 from deltaflow.sim.structures import KERB_HEIGHT_M, KERB_L
 from tests.sim.helpers import car, lidar, scene, straight
