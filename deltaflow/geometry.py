@@ -168,7 +168,11 @@ def transform_by_sample(points, offsets, T, displacement: bool = False, precisio
     ``T·p``, or the displacement ``T·p − p``; float32 result.
 
     ``"float64"``: float64 arithmetic, rounded once at the end. ``"reference"``: T rounded to float32 and
-    applied in float32 as the reference does (``p @ R.T + t``, then ``− p``)."""
+    applied in float32 as the reference's ``p @ R.T + t`` (then ``− p``) computes it where its GEMM fuses
+    (CUDA, MKL on Intel CPUs; its published outputs): per coordinate x·r₀, then + y·r₁ and + z·r₂ as fused
+    multiply-adds, then + t. Spelled out (``_reference_rotate``), not left to torch.matmul, whose float32
+    rounding depends on the BLAS kernel of the machine (MKL on AMD CPUs does not fuse: up to ~45 % of
+    the points differ in their last bit)."""
     import torch
 
     if precision not in EGO_PRECISIONS:
@@ -181,6 +185,39 @@ def transform_by_sample(points, offsets, T, displacement: bool = False, precisio
         if hi > lo:
             p = points[lo:hi].to(dtype)
             Tb = T[b].to(dtype)
-            q = torch.matmul(p, Tb[:3, :3].T).add_(Tb[:3, 3])  # same bits as addmm, twice as fast on CPU
+            if precision == "float64":
+                q = torch.matmul(p, Tb[:3, :3].T).add_(Tb[:3, 3])  # same bits as addmm, twice as fast on CPU
+            else:
+                q = _reference_rotate(p, Tb[:3, :3]).add_(Tb[:3, 3])
             out[lo:hi] = q.sub_(p) if displacement else q
     return out
+
+
+def _reference_rotate(p, R):
+    """float32 ``p @ R.T`` as a fusing GEMM rounds it: fma(z, r₂, fma(y, r₁, x·r₀)) per output coordinate."""
+    acc = p[:, 0:1] * R[:, 0]
+    acc = _fma_float32(p[:, 1:2], R[:, 1], acc)
+    return _fma_float32(p[:, 2:3], R[:, 2], acc)
+
+
+def _fma_float32(a, b, c):
+    """float32 a·b + c rounded once (a true fused multiply-add), on any device and CPU.
+
+    In float64 the product of two float32 values is exact; the sum s is rounded, but TwoSum gives its
+    exact error e. Rounding s to float32 is then right except where s lies exactly halfway between two
+    float32 values and e ≠ 0: there the exact sum s + e is on e's side of the halfway point."""
+    import torch
+
+    prod = a.double() * b.double()
+    c = c.double()
+    s = prod + c
+    bb = s - prod
+    e = (prod - (s - bb)) + (c - bb)
+    r = s.float()
+    r64 = r.double()
+    toward_s = torch.where(s > r64, torch.full_like(r, float("inf")), torch.full_like(r, float("-inf")))
+    other = torch.nextafter(r, toward_s)
+    halfway = (r64 != s) & ((r64 + other.double()) * 0.5 == s) & (e != 0)
+    if bool(halfway.any()):
+        r = torch.where(halfway, torch.where(e > 0, torch.maximum(r, other), torch.minimum(r, other)), r)
+    return r
