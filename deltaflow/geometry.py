@@ -170,9 +170,9 @@ def transform_by_sample(points, offsets, T, displacement: bool = False, precisio
     ``"float64"``: float64 arithmetic, rounded once at the end. ``"reference"``: T rounded to float32 and
     applied in float32 as the reference's ``p @ R.T + t`` (then ``− p``) computes it with a GEMM that fuses
     (MKL on Intel CPUs does; the reference fixtures' outputs have exactly these bits): per coordinate x·r₀,
-    then + y·r₁ and + z·r₂ as fused multiply-adds, then + t. Spelled out (``_reference_rotate``), not left to torch.matmul, whose float32
-    rounding depends on the BLAS kernel of the machine (MKL on AMD CPUs does not fuse: up to ~45 % of
-    the points differ in their last bit)."""
+    then + y·r₁ and + z·r₂ as fused multiply-adds, then + t. Spelled out (``_reference_rotate``), not
+    left to torch.matmul, whose float32 rounding depends on the BLAS kernel of the machine (MKL on AMD
+    CPUs does not fuse: up to ~45 % of the points differ in their last bit)."""
     import torch
 
     if precision not in EGO_PRECISIONS:

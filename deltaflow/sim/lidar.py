@@ -229,8 +229,9 @@ def _cast_unit(scene, cfg, unit, city_SE3_ego, ego_SE3_city, t_s, rng):
         if moving:
             radius += agent.trajectory.max_speed() * sweep_len_s
             radius_xy += agent.trajectory.max_speed() * sweep_len_s
+        parts = vehicle_parts(agent.shape, agent.size_lwh) if agent.shape in SHAPE_PARTS else None
 
-        def fn(d, rows, cols, agent=agent, center=center, yaw=yaw, half=half, moving=moving):
+        def fn(d, rows, cols, agent=agent, center=center, yaw=yaw, half=half, moving=moving, parts=parts):
             if moving:   # per-ray pose at each column's firing time
                 c_t, yaw_t = agent.pose_at(scene.ground, t_s + col_offset_s[cols])
                 n_rows = rows.stop - rows.start
@@ -241,8 +242,8 @@ def _cast_unit(scene, cfg, unit, city_SE3_ego, ego_SE3_city, t_s, rng):
             if agent.shape == "cylinder":
                 base = c_ray - np.array([0.0, 0.0, half[2]])
                 return ray_vertical_cylinder(origin, d, base, float(half[0]), float(agent.size_lwh[2]))
-            if agent.shape in SHAPE_PARTS:
-                return _ray_parts(origin, d, c_ray, yaw_ray, vehicle_parts(agent.shape, agent.size_lwh))
+            if parts is not None:
+                return _ray_parts(origin, d, c_ray, yaw_ray, parts)
             return ray_yaw_box(origin, d, c_ray, yaw_ray, half)
 
         cast(scene.agent_id(i), center, radius, fn, agent.surface.porosity, upright=(float(half[2]), radius_xy))
