@@ -148,7 +148,9 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=30.0, help="training budget of the three variants together")
     ap.add_argument("--out", default=str(Path(tempfile.gettempdir()) / "deltaflow_train_selfsupervised"),
                     help="work folder (simulated, preprocessed and labelled logs are cached there)")
-    ap.add_argument("--train-logs", type=int, default=12)
+    ap.add_argument("--train-logs", type=int, default=32,
+                    help="simulated training logs (32, as train_synthetic.py: unlabelled logs are cheap; with 12, "
+                         "supervised training was measured 0.055 Mean Dynamic worse at equal steps)")
     ap.add_argument("--frames-per-log", type=int, default=30)
     ap.add_argument("--heldout-logs", type=int, default=2)
     ap.add_argument("--heldout-frames", type=int, default=40)

@@ -1,6 +1,7 @@
 """Nearest neighbours and the truncated Chamfer distance, on CPU without a CUDA extension.
 
-The neighbour search runs on a scipy KD-tree over detached coordinates (it is piecewise constant, so
+The neighbour search runs on a KD-tree (pykdtree: exact, about twice as fast per query as scipy's
+cKDTree on LiDAR sweeps) over detached coordinates (it is piecewise constant, so
 no gradient is lost); the distances are then recomputed in torch from the matched pairs, so the
 gradient reaches the moved points in both directions. Works for tensors on any device (the search
 copies the coordinates to the CPU).
@@ -12,17 +13,15 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
+from pykdtree.kdtree import KDTree
 
 
 class CloudIndex:
-    """A KD-tree over one cloud (R, 3), built once. Unbalanced, non-compact nodes: about twice as fast
-    to build for the same queries (scipy's documented trade-off), and most trees here serve one query."""
+    """A KD-tree over one cloud (R, 3), built once, searched in float64 (exact for float32 input)."""
 
     def __init__(self, points: torch.Tensor):
         self.points = points
-        self._tree = cKDTree(points.detach().cpu().numpy().astype(np.float64), balanced_tree=False,
-                             compact_nodes=False) if len(points) else None
+        self._tree = KDTree(np.ascontiguousarray(points.detach().cpu().numpy(), dtype=np.float64)) if len(points) else None
 
     def __len__(self) -> int:
         return len(self.points)
@@ -36,11 +35,11 @@ class CloudIndex:
             raise ValueError("nearest: empty reference cloud")
         if len(query) == 0:
             return np.zeros(0), np.zeros(0, dtype=np.int64)
-        bound = np.inf if cap_m is None else np.nextafter(float(cap_m), np.inf)   # scipy's bound is strict
-        # as many threads as torch's intra-op pool (which OMP_NUM_THREADS / torch.set_num_threads set)
-        d, idx = self._tree.query(query.detach().cpu().numpy().astype(np.float64), k=1, distance_upper_bound=bound,
-                                  workers=max(1, torch.get_num_threads()))
-        d2, idx = np.asarray(d, dtype=np.float64) ** 2, np.asarray(idx, dtype=np.int64)
+        bound = None if cap_m is None else np.nextafter(float(cap_m), np.inf)   # the tree's bound is strict
+        # OpenMP threads: OMP_NUM_THREADS, as torch's default intra-op pool
+        d2, idx = self._tree.query(np.ascontiguousarray(query.detach().cpu().numpy(), dtype=np.float64), k=1,
+                                   distance_upper_bound=bound, sqr_dists=True)
+        d2, idx = np.asarray(d2, dtype=np.float64), np.asarray(idx, dtype=np.int64)
         if cap_m is not None:
             far = d2 > float(cap_m) ** 2
             d2[far], idx[far] = np.inf, len(self)

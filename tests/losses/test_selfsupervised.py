@@ -56,6 +56,23 @@ def test_cloud_index_cap_keeps_pairs_at_the_cap_and_drops_farther_ones():
         CloudIndex(T([]).reshape(0, 3)).query(T([[0.0, 0, 0]]))
 
 
+def test_cloud_index_matches_brute_force_nearest_neighbours_with_and_without_cap():
+    rng = np.random.default_rng(3)
+    ref = T(rng.uniform(-20, 20, (3000, 3)).astype(np.float32))
+    query = T(rng.uniform(-22, 22, (2000, 3)).astype(np.float32))
+    full = ((query.double()[:, None, :] - ref.double()[None, :, :]) ** 2).sum(-1)
+    best = full.min(dim=1).values.numpy()
+    idx = CloudIndex(ref)
+    d2, i = idx.query(query)
+    # exact squared distances (float64) and a nearest point for every query (ties may pick either)
+    assert np.array_equal(d2, best) and np.array_equal(full.numpy()[np.arange(len(query)), i], best)
+    d2c, ic = idx.query(query, cap_m=1.0)
+    inside = best <= 1.0
+    assert 0 < inside.sum() < len(query)
+    assert np.array_equal(d2c[inside], best[inside]) and np.isinf(d2c[~inside]).all()
+    assert (ic[~inside] == len(ref)).all() and (ic[inside] < len(ref)).all()
+
+
 def test_static_term_and_max_motion_cluster_term():
     res = T([[3.0, 4, 0], [1.0, 0, 0], [0.0, 0, 0]])
     assert static_term(res, T([False, True, False])).item() == pytest.approx((5.0 + 0.0) / 2)
