@@ -77,8 +77,8 @@ def label_and_score(h5_dir: Path) -> dict:
     out = {"sweeps": int(sum(s.sweeps for s in summaries)),
            "seconds_per_sweep": (sum(s.seconds for s in timed) / sum(s.sweeps for s in timed)) if timed else None,
            "sweeps_timed": int(sum(s.sweeps for s in timed)), "cached_logs": len(summaries) - len(done),
-           "wall_s": wall, "clusters": int(sum(s.clusters for s in done)),
-           "dynamic_share": float(sum(s.dynamic_points for s in done) / max(1, sum(s.points for s in done)))}
+           "wall_s": wall, "clusters": int(sum(s.clusters for s in summaries)),   # cached logs count theirs
+           "dynamic_share": float(sum(s.dynamic_points for s in summaries) / max(1, sum(s.points for s in summaries)))}
     for key, (tp, fp, fn) in counts.items():
         sfx = "" if key == "all" else "_35m"
         out[f"precision{sfx}"] = float(tp / max(1, tp + fp))

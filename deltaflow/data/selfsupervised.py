@@ -245,9 +245,15 @@ def label_log(path: str | Path, config: LabelConfig | None = None, overwrite: bo
         if not overwrite and is_labelled(r, config):
             if progress is not None:
                 progress.update(len(r.group_keys))
-            # the time it took when it was labelled, so that a resumed run can still report it
-            return LogLabelSummary(path=path, sweeps=len(r.group_keys), skipped=True,
-                                   seconds=float(r.attrs.get(schema.ATTR_SSL_SECONDS, 0.0)))
+            # what the stored labels hold and the time they took, so that a resumed run reports the same
+            summary = LogLabelSummary(path=path, skipped=True, seconds=float(r.attrs.get(schema.ATTR_SSL_SECONDS, 0.0)))
+            for ts in r.group_keys:
+                d = r.read(ts, schema.SSL_DYNAMIC)
+                summary.sweeps += 1
+                summary.points += len(d)
+                summary.dynamic_points += int(np.count_nonzero(d))
+                summary.clusters += int(r.read(ts, schema.SSL_CLUSTER).max(initial=0)) if r.has(ts, schema.SSL_CLUSTER) else 0
+            return summary
     frames, summary, options = compute_log_labels(path, config, progress)
     add_datasets(path, frames, overwrite=True,
                  attrs={schema.ATTR_SSL_VERSION: schema.SSL_VERSION, schema.ATTR_SSL_OPTIONS: options,

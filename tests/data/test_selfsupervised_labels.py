@@ -140,8 +140,8 @@ def test_empty_cases_give_valid_empty_labels(tmp_path):
 
 
 def test_labels_are_versioned_written_atomically_and_resumed(tmp_path):
-    frames = [_world(t)[0] for t in range(4)]
-    path = write_log(tmp_path / "w.h5", frames, [np.eye(4)] * 4)
+    frames = [_world(t)[0] for t in range(8)]     # 8 sweeps: the cube is found dynamic and clustered
+    path = write_log(tmp_path / "w.h5", frames, [np.eye(4)] * 8)
     cfg = LabelConfig(sensor_origin_m=(0.0, 0.0, 1.0), num_threads=1)
     first = label_logs(tmp_path, cfg, progress=False)
     assert len(first) == 1 and not first[0].skipped and first[0].error is None
@@ -156,6 +156,9 @@ def test_labels_are_versioned_written_atomically_and_resumed(tmp_path):
     again = label_logs(tmp_path, cfg, progress=False)
     assert again[0].skipped                                     # same options: resume skips it
     assert again[0].seconds == first[0].seconds                 # … and still reports what labelling took
+    for key in ("sweeps", "points", "dynamic_points", "clusters"):  # … and what the stored labels hold
+        assert getattr(again[0], key) == getattr(first[0], key), key
+    assert first[0].dynamic_points > 0 and first[0].clusters > 0
     other = label_logs(tmp_path, cfg.model_copy(update={"vote_min_fraction": None}), progress=False)
     assert not other[0].skipped                                 # other options: labelled again
     with open_log(path) as r:
