@@ -85,6 +85,13 @@ class LogLabelSummary:
     def seconds_per_sweep(self) -> float:
         return self.seconds / max(1, self.sweeps)
 
+    def add_sweep(self, dynamic: np.ndarray, cluster: np.ndarray) -> None:
+        """Count one sweep's labels (per point: dynamic flag, cluster id, 0 = none)."""
+        self.sweeps += 1
+        self.points += len(dynamic)
+        self.dynamic_points += int(np.count_nonzero(dynamic))
+        self.clusters += int(cluster.max(initial=0))
+
 
 def sensor_origin(reader: LogReader, config: LabelConfig) -> np.ndarray:
     if config.sensor_origin_m is not None:
@@ -224,10 +231,7 @@ def compute_log_labels(path: str | Path, config: LabelConfig | None = None,
         dynamic[~g] = d
         cluster[~g] = cl
         frames[ts] = {schema.SSL_DYNAMIC: dynamic, schema.SSL_CLUSTER: cluster}
-        summary.sweeps += 1
-        summary.points += len(p)
-        summary.dynamic_points += int(d.sum())
-        summary.clusters += int(cl.max(initial=0))
+        summary.add_sweep(dynamic, cluster)
         if progress is not None:
             progress.update(1)
     if summary.sweeps == 1:
@@ -249,10 +253,8 @@ def label_log(path: str | Path, config: LabelConfig | None = None, overwrite: bo
             summary = LogLabelSummary(path=path, skipped=True, seconds=float(r.attrs.get(schema.ATTR_SSL_SECONDS, 0.0)))
             for ts in r.group_keys:
                 d = r.read(ts, schema.SSL_DYNAMIC)
-                summary.sweeps += 1
-                summary.points += len(d)
-                summary.dynamic_points += int(np.count_nonzero(d))
-                summary.clusters += int(r.read(ts, schema.SSL_CLUSTER).max(initial=0)) if r.has(ts, schema.SSL_CLUSTER) else 0
+                summary.add_sweep(d, r.read(ts, schema.SSL_CLUSTER) if r.has(ts, schema.SSL_CLUSTER)
+                                  else np.zeros(0, dtype=np.int32))
             return summary
     frames, summary, options = compute_log_labels(path, config, progress)
     add_datasets(path, frames, overwrite=True,
