@@ -152,13 +152,16 @@ def main() -> int:
                     help="simulated training logs (32, as train_synthetic.py: unlabelled logs are cheap; with 12, "
                          "supervised training was measured 0.055 Mean Dynamic worse at equal steps)")
     ap.add_argument("--frames-per-log", type=int, default=30)
-    ap.add_argument("--heldout-logs", type=int, default=2)
+    ap.add_argument("--heldout-logs", type=int, default=8,
+                    help="simulated held-out logs (8: with 2, one model's Mean Dynamic ranged 0.34–0.58 over three "
+                         "seeds' held-out sets, more than the methods differ; the first two are those of a 2-log run)")
     ap.add_argument("--heldout-frames", type=int, default=40)
     ap.add_argument("--sim-preset", default="av2")
     ap.add_argument("--steps", type=int, default=0, help="steps per variant (default: from --minutes)")
     ap.add_argument("--variants", default=",".join(VARIANTS),
                     help=f"comma-separated subset of {', '.join(VARIANTS)} to train (the budget is split over them)")
-    ap.add_argument("--eval-frames", type=int, default=40, help="held-out frames scored per variant")
+    ap.add_argument("--eval-frames", type=int, default=160,
+                    help="held-out frames scored per variant, evenly spaced over the held-out logs")
     ap.add_argument("--calibrate-steps", type=int, default=12, help="timed steps per variant (after 2 untimed)")
     ap.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
                     help="config override for every variant, e.g. data.augment.rotate_z_p=0.5 (repeatable)")

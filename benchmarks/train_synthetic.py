@@ -38,6 +38,7 @@ VARIANTS = {
     "deltaflow_5f_deflow_loss": ["model.num_frames=5", "train.loss.name=deflow"],
 }
 PRESET = "deltaflow-cpu-small"
+CALIBRATION_ROUNDS = 2
 
 
 def peak_rss_mib() -> float:
@@ -186,18 +187,22 @@ def evaluate(out: Path, name: str | None, max_frames: int) -> dict:
     ds = SceneFlowDataset(out / "h5" / "heldout", num_frames, index="flow")
     picks = np.unique(np.linspace(0, len(ds) - 1, min(max_frames, len(ds))).round().astype(int))
     ev = SceneFlowEvaluator()
+    per_log: dict[int, SceneFlowEvaluator] = {}   # each held-out log on its own: how much the set matters
     t = time.time()
     with torch.no_grad():
         for i in picks:
             batch = collate([ds[int(i)]])
             pred = ego_prediction(batch) if model is None else model(batch.frames)
             ev.add_batch(pred, batch)
+            per_log.setdefault(ds.entries[int(i)][0], SceneFlowEvaluator()).add_batch(pred, batch)
     res = ev.compute()
     dyn = res["bucketed"]["dynamic"]
+    logs = {ds.frame_index.logs[li].path.stem: e.compute()["bucketed"]["dynamic"]["mean"]
+            for li, e in sorted(per_log.items())}
     return {"threeway_mean": res["threeway"]["mean"], "dynamic_mean": dyn["mean"],
             "dynamic": {k: v for k, v in dyn.items() if k != "mean"},
             "threeway": {k: res["threeway"][k] for k in ("FD", "FS", "BS")},
-            "frames": int(ev.num_frames), "eval_s": time.time() - t}
+            "dynamic_mean_per_log": logs, "frames": int(ev.num_frames), "eval_s": time.time() - t}
 
 
 def train_and_score(names: list[str], args, out: Path, run_child_fn, min_steps: int,
@@ -206,12 +211,18 @@ def train_and_score(names: list[str], args, out: Path, run_child_fn, min_steps: 
     ``args.steps``, else fitted to ``budget_share`` of ``args.minutes`` together), then score ego-motion
     flow and each trained variant on the held-out logs. ``run_child_fn(extra, args, timeout)`` runs the
     calling benchmark's children. Returns (steps, training results by name, scores by name)."""
-    step_s = {}
-    for name in names:
-        res = run_child_fn(["--child-calibrate", name], args, timeout=900)
-        if not res:
-            raise RuntimeError(f"calibration of {name} failed")
-        step_s[name] = res["step_s"]
+    # Two rounds, interleaved (A B C A B C), each variant's faster median kept: on a shared host a burst of
+    # load during one child's few timed steps overstated its step time by 35–60 % and left a third of the
+    # budget unused; a burst rarely hits the same variant in both rounds.
+    step_s, rounds = {}, {name: [] for name in names}
+    for _ in range(CALIBRATION_ROUNDS):
+        for name in names:
+            res = run_child_fn(["--child-calibrate", name], args, timeout=900)
+            if not res:
+                raise RuntimeError(f"calibration of {name} failed")
+            rounds[name].append(round(res["step_s"], 3))
+            step_s[name] = min(step_s.get(name, math.inf), res["step_s"])
+    print(f"[calibrate] s/step per round {json.dumps(rounds)}", flush=True)
     # Calibration and scoring are outside the budget (and reported). The calibrated step times are those
     # of untrained models, whose self-supervised losses run slower than later on (TeFlow: 1.45 s/step
     # calibrated, 1.17 s/step over a run), so the training ends early rather than late.
@@ -237,6 +248,9 @@ def train_and_score(names: list[str], args, out: Path, run_child_fn, min_steps: 
         print(f"[eval] {name:{name_width}s} three-way {r['threeway_mean']:.4f} m  dynamic mean {r['dynamic_mean']:.4f}  "
               f"CAR {d['CAR']:.3f} OTHER {d['OTHER_VEHICLES']:.3f} PED {d['PEDESTRIAN']:.3f} "
               f"VRU {d['WHEELED_VRU']:.3f}  ({r['frames']} frames)", flush=True)
+        if len(r["dynamic_mean_per_log"]) > 1:
+            per = " ".join(f"{v:.3f}" for v in r["dynamic_mean_per_log"].values())
+            print(f"[eval] {'':{name_width}s} dynamic mean per held-out log: {per}", flush=True)
     return steps, training, results
 
 
