@@ -7,7 +7,8 @@ gradient reaches the moved points in both directions. Works for tensors on any d
 copies the coordinates to the CPU).
 
 A target frame is searched several times per step (Chamfer, dynamic Chamfer, the cluster terms'
-raw distances): ``CloudIndex`` builds its tree once and serves them all.
+raw distances): ``CloudIndex`` builds its tree once and serves them all. NSFP's test-time Chamfer
+(models/nsfp.py) searches its two fixed clouds through it as well.
 """
 from __future__ import annotations
 

@@ -8,8 +8,9 @@ prior f (3 → 128 ×8 → 3, ReLU) plus a backward MLP g are fitted to that one
 
 with C the truncated Chamfer distance of the reference: squared nearest-neighbour distances, those
 ≥ 2 m² set to 0, mean over each direction, summed. f is the residual flow (ego motion removed); the
-weights of the lowest loss are kept. Nearest neighbours come from a KD-tree (scipy, CPU) or chunked
-``torch.cdist`` (GPU); neither needs a CUDA extension. With ``max_points`` the prior is fitted to a
+weights of the lowest loss are kept. Nearest neighbours come from the losses' KD-tree
+(``deltaflow.losses.chamfer.CloudIndex``, CPU) or chunked ``torch.cdist`` (GPU); neither needs a CUDA
+extension. With ``max_points`` the prior is fitted to a
 random subset and then evaluated on every point (it is a continuous function of position).
 Ground points and points outside ``point_cloud_range`` get ego flow only.
 """
@@ -26,6 +27,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from deltaflow.data.batch import FlowPrediction, Frames
+from deltaflow.losses.chamfer import CloudIndex, nearest
 from deltaflow.models.base import SceneFlowModel
 from deltaflow.models.config import EgoCompensatedConfig
 from deltaflow.models.registry import register
@@ -50,7 +52,7 @@ class NSFPConfig(EgoCompensatedConfig):
     max_points: int | None = Field(None, ge=1, description="fit to at most this many random points per frame "
                                    "(the fitted prior still predicts every point); null = all points")
     nearest: Literal["auto", "kdtree", "cdist"] = Field(
-        "auto", description="nearest neighbours: scipy KD-tree, chunked torch.cdist, or auto (cdist on CUDA)")
+        "auto", description="nearest neighbours: KD-tree (CloudIndex), chunked torch.cdist, or auto (cdist on CUDA)")
     seed: int = Field(0, description="seeds the prior's initialisation and the subsampling, per sample")
     progress: bool = Field(True, description="show a tqdm bar of the iterations of each sample")
 
@@ -76,15 +78,10 @@ def neural_prior(filter_size: int = 128, layer_size: int = 8) -> nn.Sequential:
 
 def nearest_index(query: torch.Tensor, ref: torch.Tensor, method: Literal["kdtree", "cdist"],
                   tree=None) -> torch.Tensor:
-    """Row of the nearest ``ref`` point of every ``query`` point (no gradient). ``tree``: a cKDTree of ``ref``."""
+    """Row of the nearest ``ref`` point of every ``query`` point (no gradient). ``tree``: a CloudIndex of ``ref``."""
     with torch.no_grad():
         if method == "kdtree":
-            if tree is None:
-                from scipy.spatial import cKDTree
-
-                tree = cKDTree(ref.detach().cpu().numpy())
-            _, idx = tree.query(query.detach().cpu().numpy(), k=1)
-            return torch.from_numpy(np.asarray(idx, dtype=np.int64)).to(query.device)
+            return nearest(query, tree if tree is not None else ref)
         step = max(1, CDIST_CHUNK_ELEMENTS // max(1, len(ref)))
         return torch.cat([torch.cdist(query[i:i + step], ref).argmin(dim=1) for i in range(0, len(query), step)])
 
@@ -189,9 +186,7 @@ class NSFP(SceneFlowModel):
                 net_inv = copy.deepcopy(net)   # the reference starts the backward prior as a copy
             trees = {}
             if method == "kdtree":   # the targets that do not move get their tree once
-                from scipy.spatial import cKDTree
-
-                trees = {"p1": cKDTree(fit1.cpu().numpy()), "p0": cKDTree(fit0.cpu().numpy())}
+                trees = {"p1": CloudIndex(fit1.detach()), "p0": CloudIndex(fit0.detach())}
             optimizer = torch.optim.Adam([*net.parameters(), *net_inv.parameters()], lr=c.lr, weight_decay=0)
             stopper = EarlyStopping(c.early_patience, c.min_delta)
             best_loss, best_state, it, stopped = float("inf"), copy.deepcopy(net.state_dict()), 0, False
