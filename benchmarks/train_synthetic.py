@@ -214,15 +214,16 @@ def train_and_score(names: list[str], args, out: Path, run_child_fn, min_steps: 
     # Two rounds, interleaved (A B C A B C), each variant's faster median kept: on a shared host a burst of
     # load during one child's few timed steps overstated its step time by 35–60 % and left a third of the
     # budget unused; a burst rarely hits the same variant in both rounds.
-    step_s, rounds = {}, {name: [] for name in names}
+    rounds = {name: [] for name in names}
     for _ in range(CALIBRATION_ROUNDS):
         for name in names:
             res = run_child_fn(["--child-calibrate", name], args, timeout=900)
             if not res:
                 raise RuntimeError(f"calibration of {name} failed")
-            rounds[name].append(round(res["step_s"], 3))
-            step_s[name] = min(step_s.get(name, math.inf), res["step_s"])
-    print(f"[calibrate] s/step per round {json.dumps(rounds)}", flush=True)
+            rounds[name].append(res["step_s"])
+    step_s = {name: min(times) for name, times in rounds.items()}
+    print(f"[calibrate] s/step per round {json.dumps({k: [round(t, 3) for t in v] for k, v in rounds.items()})}",
+          flush=True)
     # Calibration and scoring are outside the budget (and reported). The calibrated step times are those
     # of untrained models, whose self-supervised losses run slower than later on (TeFlow: 1.45 s/step
     # calibrated, 1.17 s/step over a run), so the training ends early rather than late.
