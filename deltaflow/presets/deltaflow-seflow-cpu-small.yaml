@@ -2,7 +2,8 @@
 # unlabelled logs: `deltaflow preprocess folder|rosbag … DIR/train/ --self-supervised` (or `deltaflow label
 # DIR/train`), then `deltaflow train --preset deltaflow-seflow-cpu-small --data DIR [--init CKPT]`.
 # No ground-truth flow is read. data.val is off (own logs rarely have labels); data.val=val validates
-# on labelled logs there. Loss weights as in deltaflow-seflow-av2; schedule as deltaflow-cpu-small.
+# on labelled logs there. Loss weights as in deltaflow-seflow-av2 but the cluster term's (doubled, see
+# train.loss); schedule as deltaflow-cpu-small but with a short warm-up (see train.warmup_epochs).
 model:
   name: deltaflow
   voxel_size: [0.2, 0.2, 0.2]
@@ -27,11 +28,19 @@ data:
 train:
   loss:
     name: seflow
+    self_supervised:
+      # 2, not the reference's 1: in a short run the Chamfer terms (nearest neighbours, which shrink a moving
+      # object's motion) outpull the cluster targets. benchmarks/train_selfsupervised.py, seed 0, 757 steps:
+      # held-out Mean Dynamic 0.538 → 0.505 (OTHER_VEHICLES 0.588 → 0.493, cars 0.370 → 0.355)
+      cluster_weight: 2.0
   optimizer: adam
   lr: 0.002
   min_lr: 0.0002
   lr_schedule: cosine
-  warmup_epochs: 0.5
+  # 0.05 epoch, not deltaflow-cpu-small's 0.5 (the references warm up not at all): a run of 30 CPU
+  # minutes is under two epochs, and half an epoch of warm-up spent a third of it below the set rate
+  # (held-out Mean Dynamic 0.562 → 0.538, seed 0, 757 steps, cluster weight 1)
+  warmup_epochs: 0.05
   max_epochs: 10
   gradient_clip: 5.0
   accelerator: cpu

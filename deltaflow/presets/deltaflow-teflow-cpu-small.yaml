@@ -2,7 +2,8 @@
 # unlabelled logs: `deltaflow preprocess folder|rosbag … DIR/train/ --self-supervised` (or `deltaflow label
 # DIR/train`), then `deltaflow train --preset deltaflow-teflow-cpu-small --data DIR [--init CKPT]`.
 # No ground-truth flow is read. data.val is off (own logs rarely have labels); data.val=val validates
-# on labelled logs there. Loss weights as in deltaflow-teflow-av2; schedule as deltaflow-cpu-small.
+# on labelled logs there. Loss weights as in deltaflow-teflow-av2; schedule as deltaflow-cpu-small
+# but with a short warm-up (see train.warmup_epochs).
 model:
   name: deltaflow
   voxel_size: [0.2, 0.2, 0.2]
@@ -31,7 +32,9 @@ train:
   lr: 0.002
   min_lr: 0.0002
   lr_schedule: cosine
-  warmup_epochs: 0.5
+  # 0.05 epoch, not deltaflow-cpu-small's 0.5 (the references warm up not at all): a run of 30 CPU
+  # minutes is under two epochs, and half an epoch of warm-up spent a third of it below the set rate
+  warmup_epochs: 0.05
   max_epochs: 10
   gradient_clip: 5.0
   accelerator: cpu
