@@ -2,8 +2,8 @@
 # unlabelled logs: `deltaflow preprocess folder|rosbag … DIR/train/ --self-supervised` (or `deltaflow label
 # DIR/train`), then `deltaflow train --preset deltaflow-teflow-cpu-small --data DIR [--init CKPT]`.
 # No ground-truth flow is read. data.val is off (own logs rarely have labels); data.val=val validates
-# on labelled logs there. Loss weights as in deltaflow-teflow-av2; schedule as deltaflow-cpu-small
-# but with a short warm-up (see train.warmup_epochs).
+# on labelled logs there. Loss weights as in deltaflow-teflow-av2 but the temporal cluster term's (doubled,
+# see train.loss); schedule as deltaflow-cpu-small but with a short warm-up (see train.warmup_epochs).
 model:
   name: deltaflow
   voxel_size: [0.2, 0.2, 0.2]
@@ -28,6 +28,12 @@ data:
 train:
   loss:
     name: teflow
+    self_supervised:
+      # 2, not the reference's 1: in a short run the voted cluster motion (over the whole window, so it
+      # sees a pedestrian's 0.1 m/frame) is the best signal a moving object gets. benchmarks/
+      # train_selfsupervised.py, 757 steps, held-out Mean Dynamic 0.495 → 0.457 (seed 0), 0.515 → 0.476
+      # (seed 1); PEDESTRIAN 0.649 → 0.587, 0.672 → 0.584; OTHER_VEHICLES 0.605 → 0.537, 0.629 → 0.533
+      cluster_weight: 2.0
   optimizer: adam
   lr: 0.002
   min_lr: 0.0002

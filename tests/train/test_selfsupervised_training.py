@@ -115,11 +115,13 @@ def test_presets_hold_the_recipes():
     assert (te.train.lr, te.train.lr_schedule, te.train.lr_step_epochs, te.train.lr_step_gamma,
             te.train.max_epochs) == (2e-3, "step", 9, 0.5, 15)
     assert small.train.loss.name == "teflow" and small.data.val is None and small.train.accelerator == "cpu"
-    # the CPU presets: a short warm-up (a 30-minute run is under two epochs); SeFlow's cluster term doubled
+    # the CPU presets: a short warm-up (a 30-minute run is under two epochs), the cluster terms doubled,
+    # the other weights the references'
     small_se = load_run_config("deltaflow-seflow-cpu-small")
     assert small.train.warmup_epochs == small_se.train.warmup_epochs == 0.05
-    assert small.train.loss.self_supervised.cluster_weight == 1.0
-    assert small_se.train.loss.self_supervised.cluster_weight == 2.0
+    for cfg in (small, small_se):
+        w = cfg.train.loss.self_supervised
+        assert (w.chamfer_weight, w.dynamic_chamfer_weight, w.static_weight, w.cluster_weight) == (1.0, 1.0, 1.0, 2.0)
 
 
 def test_loss_and_index_must_agree():
