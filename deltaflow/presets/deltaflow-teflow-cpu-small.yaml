@@ -40,7 +40,7 @@ train:
   lr_schedule: cosine
   # 0.05 epoch, not deltaflow-cpu-small's 0.5 (the references warm up not at all): a run of 30 CPU
   # minutes is under two epochs, and half an epoch of warm-up spent a third of it below the set rate
-  # (held-out Mean Dynamic 0.508 → 0.495 seed 0, 0.526 → 0.515 seed 1; 757 steps)
+  # (held-out Mean Dynamic 0.508 → 0.495 seed 0, 0.526 → 0.515 seed 1; 757 steps, cluster weight 1)
   warmup_epochs: 0.05
   max_epochs: 10
   gradient_clip: 5.0
