@@ -4,7 +4,10 @@ Everything is in the ego frame of P_t: q is a point of P_{t−1} at its static p
 network's residual flow. The terms follow the SeFlow reference's loss:
 
 * ``chamfer``: truncated Chamfer between the moved points q + ΔF and P_t, both ways (squared
-  distances, pairs within ``chamfer_cap_m`` = 2 m, the reference's squared cap 4);
+  distances, pairs within ``chamfer_cap_m`` = 2 m, the reference's squared cap 4), the sum of the two
+  directions' means as in OpenSceneFlow's ``seflowLoss``. (SeFlow's first release halved both Chamfer
+  terms, which is ``chamfer_weight`` = ``dynamic_chamfer_weight`` = 0.5 here; up to the loss scale that
+  balance is static and cluster weight 2 — on the CPU benchmark it did worse, see the CPU preset);
 * ``dynamic_chamfer``: the same between the dynamic points of both frames, with the same cap; only
   when both frames have more than ``min_dynamic_points`` (256) dynamic points, else 0;
 * ``static``: mean ‖ΔF‖ over the points labelled static (their residual flow should vanish);

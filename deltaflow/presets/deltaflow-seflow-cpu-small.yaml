@@ -33,6 +33,10 @@ train:
       # object's motion) outpull the cluster targets. benchmarks/train_selfsupervised.py, seed 0, 757 steps:
       # held-out Mean Dynamic 0.538 → 0.505 (OTHER_VEHICLES 0.588 → 0.493, cars 0.370 → 0.355)
       cluster_weight: 2.0
+      # 1 as the reference's. Seeds 0 / 1, 757 steps, against 0.505 / 0.553: 2 (which with the cluster
+      # weight 2 is SeFlow's first release's balance, whose Chamfer terms were halved) 0.565 / 0.572;
+      # 0.5 0.538 / 0.549
+      static_weight: 1.0
   optimizer: adam
   lr: 0.002
   min_lr: 0.0002
