@@ -47,7 +47,7 @@ class SelfSupervisedSample:
     dynamic: torch.Tensor       # (K,) bool
     cluster: torch.Tensor       # (K,) int64, 0 = none
     next: TargetFrame           # P_t
-    history: list[TargetFrame]  # P_{t−2}, P_{t−3}, … that are distinct frames (not clamped repeats)
+    history: list[TargetFrame]  # P_{t−2}, P_{t−3}, … that are distinct frames (not clamped repeats); [] unless asked
 
 
 def _in_range(points: torch.Tensor, point_cloud_range) -> torch.Tensor:
@@ -58,7 +58,10 @@ def _in_range(points: torch.Tensor, point_cloud_range) -> torch.Tensor:
     return ((points >= lo) & (points < hi)).all(dim=1)
 
 
-def split_samples(pred: FlowPrediction, batch: SceneFlowBatch, point_cloud_range=None) -> list[SelfSupervisedSample]:
+def split_samples(pred: FlowPrediction, batch: SceneFlowBatch, point_cloud_range=None,
+                  history: bool = True) -> list[SelfSupervisedSample]:
+    """The samples of a batch as the loss terms see them. ``history=False`` (SeFlow: P_t is its only
+    target) leaves the history frames out rather than moving and cropping three unused clouds a sample."""
     f = batch.frames
     if f.dynamic is None or f.cluster is None:
         raise ValueError(f"batch of logs {batch.log_ids} has no self-supervision labels: self-supervised losses "
@@ -87,16 +90,16 @@ def split_samples(pred: FlowPrediction, batch: SceneFlowBatch, point_cloud_range
             offset = float(ts[b, j] - ts[b, F - 2]) / dt if dt > 0 else float(j - (F - 2))
             return TargetFrame(points=pts[m], dynamic=dyn[m], offset=offset)
 
-        history, seen = [], {int(batch.timestamps[b, F - 2])}
-        for j in range(F - 3, -1, -1):
+        past, seen = [], {int(batch.timestamps[b, F - 2])}
+        for j in (range(F - 3, -1, -1) if history else ()):
             t_j = int(batch.timestamps[b, j])
             if t_j in seen:
                 continue  # a clamped repeat of a later frame: no information about the past
             seen.add(t_j)
-            history.append(frame(j))
+            past.append(frame(j))
         out.append(SelfSupervisedSample(
             source=source, residual=pred.flow_residual[s][keep], dynamic=f.dynamic[F - 2][s][keep],
-            cluster=f.cluster[F - 2][s][keep], next=frame(F - 1), history=history,
+            cluster=f.cluster[F - 2][s][keep], next=frame(F - 1), history=past,
         ))
     return out
 
@@ -117,7 +120,7 @@ class SelfSupervisedLoss:
         from deltaflow.losses.teflow import teflow_terms
 
         fn = seflow_terms if self.config.name == "seflow" else teflow_terms
-        samples = split_samples(pred, batch, self.point_cloud_range)
+        samples = split_samples(pred, batch, self.point_cloud_range, history=self.config.name == "teflow")
         rows = [fn(s, self.config.self_supervised) for s in samples]
         terms = {k: torch.stack([r[k] for r in rows]) for k in rows[0]}
         return terms, sum(len(s.source) for s in samples)

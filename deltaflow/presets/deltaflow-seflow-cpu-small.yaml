@@ -38,6 +38,8 @@ train:
       # 0.5 0.538 / 0.549
       static_weight: 1.0
   optimizer: adam
+  # 2e-3 as deltaflow-cpu-small. Seeds 0 / 1, 757 steps, against 0.505 / 0.553: 4e-3 0.528 / 0.557,
+  # 1e-3 0.545 / 0.590
   lr: 0.002
   min_lr: 0.0002
   lr_schedule: cosine

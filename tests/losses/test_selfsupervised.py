@@ -137,6 +137,8 @@ def test_split_samples_moves_frames_into_the_latest_ego_frame_and_drops_clamped_
     assert s.next.offset == 1.0
     assert len(s.history) == 1 and s.history[0].offset == -1.0        # the repeated frame 8 counts once
     assert s.history[0].points.tolist() == [[3.0, 0.0, 0.0]]
+    seflow_view = split_samples(_pred(b, [[0.0, 0, 0]]), b, history=False)[0]   # SeFlow's: P_t only
+    assert seflow_view.history == [] and seflow_view.next.points.tolist() == [[3.0, 0.0, 0.0]]
 
 
 def test_seflow_loss_is_zero_for_the_true_motion_and_hand_valued_for_zero_flow():
