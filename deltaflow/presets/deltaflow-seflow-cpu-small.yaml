@@ -41,6 +41,7 @@ train:
   # 2e-3 as deltaflow-cpu-small. Seeds 0 / 1, 757 steps, against 0.505 / 0.553: 4e-3 0.528 / 0.557,
   # 1e-3 0.545 / 0.590
   lr: 0.002
+  # 2e-5 gave 0.537 / 0.556 against a rerun of this preset's 0.527 / 0.553 (OMP_NUM_THREADS=1)
   min_lr: 0.0002
   lr_schedule: cosine
   # 0.05 epoch, not deltaflow-cpu-small's 0.5 (the references warm up not at all): a run of 30 CPU
