@@ -119,8 +119,9 @@ class SelfSupervisedLoss:
         from deltaflow.losses.seflow import seflow_terms
         from deltaflow.losses.teflow import teflow_terms
 
-        fn = seflow_terms if self.config.name == "seflow" else teflow_terms
-        samples = split_samples(pred, batch, self.point_cloud_range, history=self.config.name == "teflow")
+        seflow = self.config.name == "seflow"
+        fn = seflow_terms if seflow else teflow_terms
+        samples = split_samples(pred, batch, self.point_cloud_range, history=not seflow)   # P_t is SeFlow's only target
         rows = [fn(s, self.config.self_supervised) for s in samples]
         terms = {k: torch.stack([r[k] for r in rows]) for k in rows[0]}
         return terms, sum(len(s.source) for s in samples)
