@@ -102,18 +102,12 @@ def calibrate(name: str, out: Path, seed: int, steps: int) -> dict:
     """Child process: median seconds per training step (loading, forward, loss, backward, Adam)."""
     import lightning as L
 
-    from deltaflow.data.dataset import SceneFlowDataset, collate
     from deltaflow.train.module import SceneFlowModule
 
     cfg = _config(name, out, seed)
     L.seed_everything(seed, verbose=False)
     module = SceneFlowModule(cfg.to_dict())
-    ssl = cfg.data.train_index == "ssl"
-    ds = SceneFlowDataset(out / "h5" / "train", cfg.model.num_frames, index=cfg.data.train_index, self_supervised=ssl)
-    # the preset's loader workers, as in training: loading overlaps the step there
-    loader = torch.utils.data.DataLoader(ds, batch_size=cfg.data.batch_size, shuffle=True,
-                                         num_workers=cfg.data.num_workers, generator=torch.Generator().manual_seed(seed),
-                                         collate_fn=collate)
+    loader = train_synthetic.training_loader(cfg, out / "h5", seed)   # self-supervised index and labels from the preset
     times = train_synthetic._time_steps(module, loader, max(1, steps) + 2)
     return {"variant": name, "step_s": float(np.median(times[2:]))}
 

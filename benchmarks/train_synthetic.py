@@ -97,6 +97,22 @@ def _time_steps(module, loader, steps: int) -> list[float]:
     return times
 
 
+def training_loader(cfg, data_dir: Path, seed: int) -> torch.utils.data.DataLoader:
+    """Shuffled batches of the training split under ``data_dir`` as the training run reads them: the datamodule's dataset
+    (the preset's augmentation — the height offset crops about a quarter of the points above the range,
+    so a calibration without it overstated the step time), batch size and loader workers (loading
+    overlaps the step there). Random batches: the first frames of a log repeat their history and run
+    faster than the rest."""
+    from deltaflow.data.dataset import collate
+    from deltaflow.train.datamodule import SceneFlowDataModule
+
+    dm = SceneFlowDataModule(cfg.data, data_dir, cfg.model_config_obj().num_frames, seed=seed)
+    dm.setup("fit")
+    return torch.utils.data.DataLoader(dm.train_dataset, batch_size=cfg.data.batch_size, shuffle=True,
+                                       num_workers=cfg.data.num_workers, collate_fn=collate,
+                                       generator=torch.Generator().manual_seed(seed))
+
+
 def _variant_config(name: str, out: Path, seed: int, extra: list[str] | None = None):
     return run_config(VARIANTS[name] + ["data.val=null", f"train.seed={seed}", f"train.output_dir={out / 'runs'}",
                                         f"train.run_name={name}", "train.progress_bar=false",
@@ -109,16 +125,12 @@ def calibrate(name: str, out: Path, seed: int) -> dict:
     the later ones (2 frames: 0.35 s calibrated, 0.24 s in training), which cut everyone's steps."""
     import lightning as L
 
-    from deltaflow.data.dataset import SceneFlowDataset, collate
     from deltaflow.train.module import SceneFlowModule
 
     cfg = _variant_config(name, out, seed)
     L.seed_everything(seed, verbose=False)
     probe = SceneFlowModule(cfg.to_dict())
-    ds = SceneFlowDataset(out / "h5" / "train", cfg.model_config_obj().num_frames)
-    # Random batches: the first frames of a log repeat their history and run faster than the rest.
-    loader = torch.utils.data.DataLoader(ds, batch_size=cfg.data.batch_size, shuffle=True,
-                                         generator=torch.Generator().manual_seed(seed), collate_fn=collate)
+    loader = training_loader(cfg, out / "h5", seed)
     return {"variant": name, "step_s": float(np.median(_time_steps(probe, loader, 15)[3:]))}
 
 

@@ -49,3 +49,23 @@ def test_sim_realism_sections_run_at_tiny_size(tmp_path, av2_sample):
     real, sim = st["real_av2"], st["simulated"]
     assert real["sweeps"] == 3 and 90_000 < real["points"] < 110_000          # the sample's three sweeps
     assert 0.0 < sim["ground_fraction"] < 1.0 and abs(sum(sim["range_hist"]) - 1.0) < 1e-9
+
+
+def test_step_calibration_reads_the_batches_training_reads(simulated_training_data):
+    """The training benchmarks fit their steps to the budget from timed steps: those must see the
+    training run's batches, augmentation included (the height offset pushes points out of the range, so
+    timing raw sweeps overstated the step time and left the budget partly unused)."""
+    import numpy as np
+    import train_synthetic
+
+    from deltaflow.data.dataset import SceneFlowDataset
+
+    cfg = train_synthetic.run_config(["data.val=null", "data.augment.height_offset_p=1.0",
+                                      "data.augment.height_offset_range_m=[2.0,2.0]", "data.augment.flip_x_p=0.0",
+                                      "data.augment.flip_y_p=0.0", "data.num_workers=0"])
+    loader = train_synthetic.training_loader(cfg, simulated_training_data, seed=0)
+    raw = SceneFlowDataset(simulated_training_data / "train", cfg.model.num_frames)
+    assert loader.batch_size == cfg.data.batch_size and len(loader.dataset) == len(raw) > 0
+    seen, plain = loader.dataset[0].frames[-1].points, raw[0].frames[-1].points
+    np.testing.assert_allclose(seen[:, 2], plain[:, 2] + 2.0, atol=1e-5)
+    np.testing.assert_array_equal(seen[:, :2], plain[:, :2])
