@@ -17,10 +17,15 @@ data:
   train: train
   val: null
   train_index: ssl
+  # 2 as deltaflow-cpu-small. Batch 1 for twice the steps (the same samples) gave 0.512 / 0.547 against a
+  # rerun of this preset's 0.527 / 0.553 (seeds 0 / 1, OMP_NUM_THREADS=1) in 1.15× the time: no gain per minute
   batch_size: 2
   val_batch_size: 2
   num_workers: 1
   augment:
+    # 0.8 as the reference's. Off, 757 steps gave 0.500 / 0.542 against 0.527 / 0.553 (seeds 0 / 1), but the
+    # offset pushes 27 % of the non-ground points above the 3.2 m range: off, the network sees 1.44× the voxels
+    # and a step took 1.3× as long (1.78 / 1.71 s against 1.35 / 1.33 s in the same hour): no gain per minute
     height_offset_p: 0.8
     height_offset_range_m: [0.5, 2.0]
     flip_x_p: 0.2
@@ -33,6 +38,8 @@ train:
       # object's motion) outpull the cluster targets. benchmarks/train_selfsupervised.py, seed 0, 757 steps:
       # held-out Mean Dynamic 0.538 → 0.505 (OTHER_VEHICLES 0.588 → 0.493, cars 0.370 → 0.355)
       cluster_weight: 2.0
+      # 1 as the reference's. Seeds 0 / 1, 757 steps, against 0.505 / 0.553: 2 0.582 (seed 1); 0.5 0.589 / 0.577
+      dynamic_chamfer_weight: 1.0
       # 1 as the reference's. Seeds 0 / 1, 757 steps, against 0.505 / 0.553: 2 (which with the cluster
       # weight 2 is SeFlow's first release's balance, whose Chamfer terms were halved) 0.565 / 0.572;
       # 0.5 0.538 / 0.549
