@@ -98,11 +98,11 @@ def _time_steps(module, loader, steps: int) -> list[float]:
 
 
 def training_loader(cfg, data_dir: Path, seed: int) -> torch.utils.data.DataLoader:
-    """Shuffled batches of the training split under ``data_dir`` as the training run reads them: the datamodule's dataset
-    (the preset's augmentation — the height offset crops about a quarter of the points above the range,
-    so a calibration without it overstated the step time), batch size and loader workers (loading
-    overlaps the step there). Random batches: the first frames of a log repeat their history and run
-    faster than the rest."""
+    """Shuffled batches of the training split under ``data_dir`` as the training run reads them: the
+    datamodule's dataset (the preset's augmentation: the height offset pushes about a quarter of the
+    points above the range, and timing raw sweeps overstated a step 1.24×), batch size and loader
+    workers (loading overlaps the step there). Random batches: the first frames of a log repeat their
+    history and run faster than the rest."""
     from deltaflow.data.dataset import collate
     from deltaflow.train.datamodule import SceneFlowDataModule
 

@@ -25,7 +25,7 @@ data:
   augment:
     # 0.8 as the reference's. Off, 757 steps gave 0.500 / 0.542 against 0.527 / 0.553 (seeds 0 / 1), but the
     # offset pushes 27 % of the non-ground points above the 3.2 m range: off, the network sees 1.44× the voxels
-    # and a step took 1.3× as long (1.78 / 1.71 s against 1.35 / 1.33 s in the same hour): no gain per minute
+    # and a step takes 1.24× as long (1.12 against 0.90 s, interleaved in one process): no gain per minute
     height_offset_p: 0.8
     height_offset_range_m: [0.5, 2.0]
     flip_x_p: 0.2
