@@ -26,6 +26,7 @@ def run(args) -> int:
     from deltaflow.models.published import published_matches
     from deltaflow.models.registry import build_config, model_names
     from deltaflow.ops.backend import backend_name, spconv_available
+    from deltaflow.ops.backend.cpu_kernels import cpu_kernel_name
     from deltaflow.ops.threads import describe_thread_policy
 
     device = default_device()
@@ -35,6 +36,7 @@ def run(args) -> int:
     print(f"device    {device} (CUDA: {cuda})")
     print(f"sparse    backend '{backend_name(device)}' on {device}; spconv "
           f"{'installed' if spconv_available() else 'not installed'}")
+    print(f"cpu conv  {cpu_kernel_name()}")
     print(f"threads   {describe_thread_policy()}")
     print(f"models    {', '.join(model_names())}")
     print("presets   (weights: random initialisation; pass a checkpoint path to deltaflow.load for trained weights)")

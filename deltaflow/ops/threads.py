@@ -11,6 +11,12 @@ that are free, never fewer than one, never more than ``torch.get_num_threads()``
 restored when the forward ends. Results do not depend on the thread count (every reduction here is
 ordered; tests check it bit for bit). ``"fixed"`` leaves torch's thread count alone.
 
+Training steps run under the same policy as a whole (``step_threads``, entered by the trainer's
+``ThreadPolicyCallback`` for every batch): the forward, the loss, backward and the optimiser step all run
+on the count read once at the start of the step — backward alone is more parallel regions than the
+forward, and without the policy a step beside one other PyTorch process took 13–30× its time alone.
+A forward inside a step keeps the step's count (no second look at the load).
+
 The policy is the explicit knob ``deltaflow.ops.threads.set_thread_policy`` (or the ``thread_policy``
 context manager); nothing is changed at import.
 """
@@ -18,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -29,6 +36,7 @@ ThreadPolicy = Literal["auto", "fixed"]
 THREAD_POLICIES: tuple[str, ...] = ("auto", "fixed")
 
 _policy: ThreadPolicy = "auto"
+_state = threading.local()   # .depth: policy blocks this thread is inside (a forward inside a step)
 # How the load is read at the start of a forward (see runnable_elsewhere): about 2 ms when busy, less idle.
 SAMPLES = 3
 SAMPLE_GAP_S = 0.001
@@ -115,17 +123,27 @@ def threads_for_forward() -> int:
 
 @contextlib.contextmanager
 def forward_threads() -> Iterator[int]:
-    """The thread count of one forward under the policy; torch's own setting is restored afterwards."""
+    """The thread count of one forward (or one training step) under the policy; torch's own setting is
+    restored afterwards. Inside another such block the outer block's count is kept."""
     requested = torch.get_num_threads()
-    n = threads_for_forward()
-    if n == requested:
-        yield n
-        return
-    torch.set_num_threads(n)
+    depth = getattr(_state, "depth", 0)
+    n = requested if depth else threads_for_forward()
+    _state.depth = depth + 1
     try:
-        yield n
+        if n == requested:
+            yield n
+            return
+        torch.set_num_threads(n)
+        try:
+            yield n
+        finally:
+            torch.set_num_threads(requested)
     finally:
-        torch.set_num_threads(requested)
+        _state.depth = depth
+
+
+# A training step (forward, loss, backward, optimiser) under the policy: the same rule as a forward.
+step_threads = forward_threads
 
 
 def describe_thread_policy() -> str:

@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
+from deltaflow.ops.backend.cpu_kernels import use_fused
+from deltaflow.ops.backend.fused_conv import BlockLayout, FusedConv, fused_products
 from deltaflow.ops.backend.kernel_maps import down_map, inverse_map, subm_map
 from deltaflow.ops.scatter import sum_matrix
 from deltaflow.ops.sparse_tensor import SparseTensor
@@ -63,23 +66,57 @@ class _Chunk:
 class PairPlan:
     """The pairs of one kernel map laid out for few, large operations: the non-centre offsets in
     chunks of about ``PAIRS_PER_CHUNK`` pairs, each with its pairs' input and output rows and two CSR
-    sum matrices (pairs → output rows for the forward, pairs → input rows for the input gradient).
-    Built once per map and direction, then shared by every conv of that level."""
+    sum matrices (pairs → output rows for the forward, pairs → input rows for the input gradient);
+    for the fused CPU kernel, the pairs by output block (``layout``) and by input block
+    (``layout_transposed``). Each is built on first use, then shared by every conv of that level."""
 
     def __init__(self, in_idx, out_idx, n_in: int, n_out: int, centre: int = -1):
         self.n_in, self.n_out, self.centre = n_in, n_out, centre
-        self.chunks: list[_Chunk] = []
-        group, pairs = [], 0
-        for k, i in enumerate(in_idx):
-            if k == centre or not i.numel():
-                continue
-            group.append(k)
-            pairs += int(i.numel())
-            if pairs >= PAIRS_PER_CHUNK:
-                self.chunks.append(_Chunk(group, in_idx, out_idx, n_in, n_out))
-                group, pairs = [], 0
-        if group:
-            self.chunks.append(_Chunk(group, in_idx, out_idx, n_in, n_out))
+        self.in_idx, self.out_idx = in_idx, out_idx
+        self._chunks: list[_Chunk] | None = None
+        self._layouts: dict[str, object] = {}
+
+    @property
+    def chunks(self) -> list[_Chunk]:
+        if self._chunks is None:
+            self._chunks = []
+            group, pairs = [], 0
+            for k, i in enumerate(self.in_idx):
+                if k == self.centre or not i.numel():
+                    continue
+                group.append(k)
+                pairs += int(i.numel())
+                if pairs >= PAIRS_PER_CHUNK:
+                    self._chunks.append(_Chunk(group, self.in_idx, self.out_idx, self.n_in, self.n_out))
+                    group, pairs = [], 0
+            if group:
+                self._chunks.append(_Chunk(group, self.in_idx, self.out_idx, self.n_in, self.n_out))
+        return self._chunks
+
+    def layout(self):
+        """Pairs by output block, for the fused kernel's forward."""
+        if "forward" not in self._layouts:
+            self._layouts["forward"] = BlockLayout(self.in_idx, self.out_idx, self.n_out, self.centre)
+        return self._layouts["forward"]
+
+    def offset_major(self):
+        """(ins, outs) int32 of the non-centre pairs offset by offset, and ``kseg`` (K + 1): offset k's
+        pairs are ``kseg[k] : kseg[k + 1]`` (the weight gradient of the fused kernel)."""
+        if "offsets" not in self._layouts:
+            sizes = [0 if k == self.centre else int(i.numel()) for k, i in enumerate(self.in_idx)]
+            keep = [k for k, n in enumerate(sizes) if n]
+            empty = torch.empty(0, dtype=torch.int64)
+            ins = torch.cat([self.in_idx[k] for k in keep]) if keep else empty
+            outs = torch.cat([self.out_idx[k] for k in keep]) if keep else empty
+            kseg = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+            self._layouts["offsets"] = (ins.to(torch.int32).numpy(), outs.to(torch.int32).numpy(), kseg)
+        return self._layouts["offsets"]
+
+    def layout_transposed(self):
+        """Pairs by input block, for the fused kernel's input gradient."""
+        if "transposed" not in self._layouts:
+            self._layouts["transposed"] = BlockLayout(self.out_idx, self.in_idx, self.n_in, self.centre)
+        return self._layouts["transposed"]
 
 
 class _PlannedConv(torch.autograd.Function):
@@ -137,8 +174,14 @@ def gather_gemm_scatter(feats, wk, in_idx, out_idx, n_out: int, centre: int = -1
 
 
 def planned_conv(feats, wk, plan: PairPlan) -> torch.Tensor:
-    """Chunked products with autograd when training, offset-by-offset streaming otherwise."""
-    if torch.is_grad_enabled() and (feats.requires_grad or wk.requires_grad):
+    """The fused CPU kernel where it runs (float32 on the CPU with numba, deltaflow/ops/backend/cpu_kernels.py),
+    else chunked products with autograd when training, offset-by-offset streaming otherwise."""
+    training = torch.is_grad_enabled() and (feats.requires_grad or wk.requires_grad)
+    if use_fused(feats, wk.shape[0], wk.shape[1], wk.shape[2]):
+        if training:
+            return FusedConv.apply(feats, wk, plan)
+        return fused_products(feats, wk, plan.layout(), plan.n_out, plan.centre)
+    if training:
         return _PlannedConv.apply(feats, wk, plan)
     return _streamed_conv(feats, wk, plan)
 

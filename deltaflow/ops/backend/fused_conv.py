@@ -1,0 +1,102 @@
+"""Sparse convolution on the CPU with the fused gather–GEMM–scatter kernel (deltaflow/ops/backend/cpu_kernels.py).
+
+Per block of 128 output rows and per kernel offset, the kernel reads each pair's input row, multiplies it
+by the offset's weights in a 4-pair × 16-channel register tile and adds the product to the output row,
+which stays in cache for the whole block: the gathered rows and the products never make a trip through
+memory (the torch path writes and reads both once per offset group). The pairs are laid out once per
+kernel map and direction (``BlockLayout``), then reused by every conv of that level, forward and backward.
+
+Measured on this project's 2-core AMD EPYC host (level-1 submanifold conv of the real AV2 frame, 26k
+sites, 260k pairs; ms, 1 thread / 2 threads), torch path → fused kernel:
+16 channels 20.8 / 17.5 → 6.5 / 3.9, 32 channels 45.6 / 32.7 → 20.4 / 10.2, 64 channels 122 / 82 → 75 / 40.
+At 16–64 channels the torch path is memory-bound (a 233k × 16 GEMM streams 30 MB at ~6 GB/s and reaches
+25 GFLOP/s where the same GEMM in cache reaches 45). Tried and not taken:
+- the same kernel with the tile as a loop or an accumulator array: LLVM unrolls the 16-trip loop before
+  vectorising and leaves scalar code (3.3–4 GFLOP/s), or keeps the accumulators in memory (1.2–1.5× the
+  torch path at 16–32 channels, slower at 64);
+- numba's own parallel loops (``prange``): its OpenMP layer spins beside torch's pool and did not scale
+  at 16–32 channels; Python threads over block ranges do (the kernel releases the GIL);
+- smaller torch-path groups (128 KB–8 MB of products): within noise;
+- dense im2col per site (one GEMM over 27·C_in): 2.7× the arithmetic here (10.0 of 27 neighbours) and
+  2.7× the gathered rows, no faster at 16 channels.
+The weight gradient is a kernel of its own (``weight_grad``): per offset, tiles of 4 × 16 weight entries
+summed over blocks of 256 pairs whose rows stay in cache; the torch path gathers both rows of every pair
+and runs one GEMM per offset.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from deltaflow.ops.backend import cpu_kernels
+
+BLOCK_ROWS = 128   # output rows per block: a block's output rows stay in L1/L2 while its pairs stream by
+
+
+class BlockLayout:
+    """The pairs of one map (centre offset left out) ordered by (output block, offset): for block b and
+    offset k, ``seg[b·K + k] : seg[b·K + k + 1]`` index ``ins`` / ``outs``."""
+
+    def __init__(self, in_idx: list[torch.Tensor], out_idx: list[torch.Tensor], n_out: int, centre: int):
+        kvol = len(in_idx)
+        keep = [k for k in range(kvol) if k != centre and in_idx[k].numel()]
+        nblocks = max(1, -(-n_out // BLOCK_ROWS))
+        if keep:
+            ins = torch.cat([in_idx[k] for k in keep]).numpy()
+            outs = torch.cat([out_idx[k] for k in keep]).numpy()
+            sizes = np.array([in_idx[k].numel() for k in keep], dtype=np.int64)
+            self.ins, self.outs, counts = cpu_kernels.block_layout(
+                ins, outs, np.array(keep, dtype=np.int64), sizes, kvol, BLOCK_ROWS, nblocks)
+        else:
+            self.ins = self.outs = np.empty(0, dtype=np.int32)
+            counts = np.zeros(nblocks * kvol, dtype=np.int64)
+        self.seg = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.block_pairs = counts.reshape(nblocks, kvol).sum(axis=1)
+        self.kvol = kvol
+
+    @property
+    def num_pairs(self) -> int:
+        return int(self.ins.shape[0])
+
+
+def fused_products(feats: torch.Tensor, wk: torch.Tensor, layout: BlockLayout, n_out: int,
+                   centre: int) -> torch.Tensor:
+    """``out = feats @ W_centre + Σ_pairs`` (no autograd): the centre term as one GEMM, then the kernel."""
+    feats = feats.contiguous()
+    out = feats @ wk[centre] if centre >= 0 else feats.new_zeros((n_out, wk.shape[2]))
+    if layout.num_pairs:
+        out = out.contiguous()
+        cpu_kernels.run_scatter_conv(feats.numpy(), wk.contiguous().numpy(), layout.ins, layout.outs, layout.seg,
+                                     layout.block_pairs, out.numpy())
+    return out
+
+
+class FusedConv(torch.autograd.Function):
+    """The sparse conv of a ``PairPlan`` with the fused kernel forward and for the input gradient (the
+    same kernel over the transposed layout and ``W_kᵀ``); the weight gradient is a GEMM per offset over
+    gathered rows. Only the input and the weights are saved, as on the torch path."""
+
+    @staticmethod
+    def forward(ctx, feats, wk, plan):
+        ctx.save_for_backward(feats, wk)
+        ctx.plan = plan
+        return fused_products(feats, wk, plan.layout(), plan.n_out, plan.centre)
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        feats, wk = ctx.saved_tensors
+        plan = ctx.plan
+        grad_out = grad_out.contiguous()
+        grad_feats = grad_w = None
+        if ctx.needs_input_grad[0]:
+            grad_feats = fused_products(grad_out, wk.transpose(1, 2), plan.layout_transposed(), plan.n_in,
+                                        plan.centre)
+        if ctx.needs_input_grad[1]:
+            gw = torch.zeros((wk.shape[0], wk.shape[1], wk.shape[2]), dtype=wk.dtype)
+            if plan.centre >= 0:
+                gw[plan.centre] = feats.T @ grad_out
+            ins, outs, kseg = plan.offset_major()
+            if ins.shape[0]:
+                cpu_kernels.run_weight_grad(feats.contiguous().numpy(), grad_out.numpy(), ins, outs, kseg, gw.numpy())
+            grad_w = gw
+        return grad_feats, grad_w, None
