@@ -2,13 +2,15 @@
 running small operations — at torch's default thread count and at one thread, under the thread policy
 (deltaflow/ops/threads.py; ``--thread-policy fixed`` measures torch's plain behaviour).
 
-    python benchmarks/contention.py [--load K] [--repeats 5] [--thread-policy auto|fixed]
+    python benchmarks/contention.py [--load K] [--repeats 5] [--thread-policy auto|fixed] [--train]
 
 The neighbours are started and stopped here and stop by themselves after ``--max-seconds``. Each
 condition times ``model.predict`` (the public path) on the real AV2 pair + history at 5 frames of the
 leaderboard preset; latency = median of the repeats after one warm-up, the two thread counts
 interleaved round by round. ``model_speed.py`` prints the
-same table as its ``contention`` section.
+same table as its ``contention`` section. ``--train`` times one training step instead (train mode on the
+same frames: forward, loss, backward, Adam; ``deltaflow-cpu-small``, 5 frames, under the thread policy as
+the trainer runs it; benchmarks/step_cases.py).
 """
 from __future__ import annotations
 
@@ -70,7 +72,7 @@ class Neighbours:
                 p.terminate()
 
 
-def _latencies(model, frames, poses, thread_counts, repeats: int) -> dict[int, float]:
+def _latencies(run, thread_counts, repeats: int) -> dict[int, float]:
     """Median predict time per thread count, the counts interleaved round by round (in alternating
     order), so that a slow spell of the machine or of a neighbour hits both alike."""
     import torch
@@ -80,12 +82,12 @@ def _latencies(model, frames, poses, thread_counts, repeats: int) -> dict[int, f
     try:
         for t in thread_counts:   # warm-up
             torch.set_num_threads(t)
-            model.predict(frames, poses)
+            run()
         for r in range(repeats):
             for t in (thread_counts if r % 2 == 0 else thread_counts[::-1]):
                 torch.set_num_threads(t)
                 start = time.perf_counter()
-                model.predict(frames, poses)
+                run()
                 times[t].append(time.perf_counter() - start)
     finally:
         torch.set_num_threads(before)
@@ -93,7 +95,7 @@ def _latencies(model, frames, poses, thread_counts, repeats: int) -> dict[int, f
 
 
 def run_contention(load: int | None = None, repeats: int = 8, policy: str = "auto", max_seconds: float = 240.0,
-                   preset: str = "deltaflow-av2-leaderboard") -> dict:
+                   preset: str | None = None, train: bool = False) -> dict:
     import torch
 
     import deltaflow
@@ -108,19 +110,29 @@ def run_contention(load: int | None = None, repeats: int = 8, policy: str = "aut
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     load = cores if load is None else load
     default_threads = torch.get_num_threads()
-    torch.manual_seed(0)
-    model = deltaflow.load(preset, device="cpu")
-    frames, poses = make_frames(5)
+    if train:
+        from step_cases import build_case
+
+        preset = preset or "deltaflow-cpu-small"
+        run = build_case("train", preset, 5)
+    else:
+        preset = preset or "deltaflow-av2-leaderboard"
+        torch.manual_seed(0)
+        model = deltaflow.load(preset, device="cpu")
+        frames, poses = make_frames(5)
+
+        def run():
+            model.predict(frames, poses)
     conditions = [("alone", None, 0), (f"{load} CPU-bound", "cpu", load), ("1 PyTorch small-ops", "torch", 1)]
     rows = []
     for name, kind, count in conditions:
         row = {"condition": name, "load_average_before": os.getloadavg()[0]}
         counts = (default_threads, 1) if default_threads > 1 else (1,)
         if kind is None:
-            lat = _latencies(model, frames, poses, counts, repeats)
+            lat = _latencies(run, counts, repeats)
         else:
             with Neighbours(kind, count, max_seconds):
-                lat = _latencies(model, frames, poses, counts, repeats)
+                lat = _latencies(run, counts, repeats)
         row.update({f"t{t}": v for t, v in lat.items()})
         row["load_average_after"] = os.getloadavg()[0]
         rows.append(row)
@@ -130,14 +142,15 @@ def run_contention(load: int | None = None, repeats: int = 8, policy: str = "aut
         row["slowdown_1"] = row["t1"] / alone["t1"]
         row["default_not_slower_than_1"] = row[f"t{default_threads}"] <= row["t1"] * 1.05   # 5 % timing noise
         row["meets_target"] = (row["slowdown_default"] <= TARGET_SLOWDOWN) and row["default_not_slower_than_1"]
-    return {"preset": preset, "frames": 5, "policy": policy, "cores": cores, "default_threads": default_threads,
+    return {"preset": preset, "frames": 5, "what": "training step" if train else "predict", "policy": policy, "cores": cores, "default_threads": default_threads,
             "repeats": repeats, "rows": rows}
 
 
 def print_table(res: dict) -> None:
     d = res["default_threads"]
-    print(f"contention: {res['preset']}, 5 frames, thread policy {res['policy']}, {res['cores']} cores, "
-          f"median of {res['repeats']} predicts per cell (load average before → after each condition)")
+    what = res.get("what", "predict")
+    print(f"contention: {res['preset']}, 5 frames, {what}, thread policy {res['policy']}, {res['cores']} cores, "
+          f"median of {res['repeats']} runs per cell (load average before → after each condition)")
     print(f"{'condition':<22} {f'{d} threads s':>12} {'1 thread s':>11} {f'slowdown@{d}':>12} {'slowdown@1':>11} "
           f"{'target':>7} {'load avg':>12}")
     for r in res["rows"]:
@@ -154,8 +167,10 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=8, help="timed predicts per cell (median), thread counts interleaved")
     ap.add_argument("--thread-policy", choices=("auto", "fixed"), default="auto", help="deltaflow's thread policy")
     ap.add_argument("--max-seconds", type=float, default=240.0, help="each neighbour stops by itself after this")
+    ap.add_argument("--train", action="store_true", help="time a training step (deltaflow-cpu-small) instead of predict")
+    ap.add_argument("--preset", default=None, help="default: deltaflow-av2-leaderboard (predict), deltaflow-cpu-small (--train)")
     args = ap.parse_args()
-    res = run_contention(args.load, args.repeats, args.thread_policy, args.max_seconds)
+    res = run_contention(args.load, args.repeats, args.thread_policy, args.max_seconds, args.preset, args.train)
     print_table(res)
     print(json.dumps(res))
 

@@ -6,6 +6,13 @@ earlier ego poses extrapolated backwards, 7 % dropout, 1 cm jitter; seeded).
 
     python benchmarks/model_speed.py [--preset deltaflow-av2-leaderboard] [--frames 2 5 10 15] [--repeats 25]
                                      [--load K] [--thread-policy auto|fixed] [--no-contention]
+    python benchmarks/model_speed.py --against REV [--rounds 7] [--threads 2 1]
+
+``--against REV``: this build against a worktree of REV in one run (benchmarks/against.py), the builds
+alternating round by round: the forward of the preset at every frame count and one training step
+(train mode, forward + backward + Adam) of ``deltaflow-cpu-small`` and of the preset at 5 frames, at each
+thread count; the ratio new/old of the best rounds with the median of the rounds' own ratios; then the
+peak memory of each case in a fresh process per build.
 
 Peak memory: each frame count in a fresh subprocess, so that its peak is its own. Latency: all frame
 counts in one process, interleaved round by round (this machine's speed drifts by ±10 % over tens of
@@ -154,7 +161,16 @@ def main() -> None:
     ap.add_argument("--thread-policy", choices=("auto", "fixed"), default="auto", help="deltaflow's thread policy")
     ap.add_argument("--no-contention", action="store_true", help="skip the contention section")
     ap.add_argument("--_memory", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--against", metavar="REV", help="time this build against a worktree of REV (interleaved)")
+    ap.add_argument("--rounds", type=int, default=7, help="--against: interleaved rounds per case")
+    ap.add_argument("--threads", type=int, nargs="+", default=None,
+                    help="--against: thread counts (default: torch's default, then 1)")
     args = ap.parse_args()
+    if args.against:
+        if not FIXTURE.exists():
+            sys.exit(f"{FIXTURE} not found: this benchmark needs ../shared beside the repository")
+        against_main(args)
+        return
     from deltaflow.ops.threads import set_thread_policy
 
     set_thread_policy(args.thread_policy)
@@ -217,6 +233,47 @@ def main() -> None:
     print(f"load average after: {os.getloadavg()[0]:.2f}")
     print(json.dumps({"preset": args.preset, "dense_matmul_gflops_per_s": roof, "rows": rows,
                       "contention": contention}))
+
+
+def against_main(args) -> None:
+    import os
+
+    import torch
+
+    from against import Builds, ratio
+
+    threads = args.threads or sorted({torch.get_num_threads(), 1}, reverse=True)
+    cases = [("forward", args.preset, n) for n in args.frames]
+    cases += [("train", "deltaflow-cpu-small", 5), ("train", args.preset, 5)]
+    results = {"against": args.against, "threads": {}, "memory": {}}
+    with Builds(args.against) as builds:
+        print(f"new = this tree, old = {args.against} ({builds.sha}); {args.rounds} interleaved rounds per case "
+              f"after 2 warm-up runs; ratio new/old of the best rounds, median of the rounds' ratios (min–max)")
+        for t in threads:
+            before = os.getloadavg()[0]
+            times = builds.interleaved(cases, threads=t, rounds=args.rounds)
+            after = os.getloadavg()[0]
+            print(f"\n{t} thread(s), load average {before:.2f} → {after:.2f}")
+            print(f"{'case':<44} {'old s':>8} {'new s':>8} {'new/old':>8} {'median':>7} {'min–max':>11}")
+            rows = []
+            for case in cases:
+                r = ratio(times[tuple(case)])
+                r.update({"case": list(case), "load_average": [before, after]})
+                rows.append(r)
+                print(f"{' '.join(map(str, case)):<44} {r['old_best_s']:>8.3f} {r['new_best_s']:>8.3f} "
+                      f"{r['ratio_best']:>8.2f} {r['ratio_median']:>7.2f} "
+                      f"{r['ratio_range'][0]:>5.2f}–{r['ratio_range'][1]:<5.2f}")
+            results["threads"][t] = rows
+        print(f"\npeak memory (MB, whole process, fresh process per build and case, {threads[0]} thread(s)); "
+              f"'over the loaded': the case's own peak above the process with its model (and compiled kernels) loaded")
+        for case in [("forward", args.preset, 5), ("train", "deltaflow-cpu-small", 5), ("train", args.preset, 5)]:
+            mem = builds.peak_memory_mb(case, threads[0])
+            results["memory"][" ".join(map(str, case))] = mem
+            print(f"{' '.join(map(str, case)):<44} old {mem['old']['peak_mb']:>7.0f}  new {mem['new']['peak_mb']:>7.0f}"
+                  f"  (over the loaded model: {mem['old']['peak_over_loaded_mb']:.0f} → "
+                  f"{mem['new']['peak_over_loaded_mb']:.0f})")
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
+    print(json.dumps(results))
 
 
 if __name__ == "__main__":
