@@ -87,11 +87,79 @@ def scatter_conv(x, w, wt, ins, outs, seg, block_lo, block_hi, out):
                 p += 1
 
 
-def weight_grad(x, gt, g, ins, outs, kseg, k_lo, k_hi, pair_block, gw):
+def weight_grad(x, g, ins, outs, kseg, k_lo, k_hi, pair_block, gw):
+    """``gw[k] += Σ_p x[ins[p]]ᵀ · g[outs[p]]`` over the pairs p of offset k (``kseg[k] : kseg[k + 1]``),
+    for offsets ``k_lo ≤ k < k_hi``. ``pair_block`` pairs at a time, their rows are first copied into
+    tile-major buffers (4 input channels, 16 output channels of each pair side by side), which every
+    4 × 16 register tile then reads in order; the tile's sums are added to ``gw``. Each entry sums its
+    pairs in order, whatever the thread split."""
+    cin = x.shape[1]
+    cout = g.shape[1]
+    full_a = cin - cin % 4
+    full_b = cout - cout % 16
+    zero = np.float32(0.0)
+    xbuf = np.empty((full_a // 4, pair_block, 4), dtype=np.float32)
+    gbuf = np.empty((full_b // 16, pair_block, 16), dtype=np.float32)
+    for k in range(k_lo, k_hi):
+        for ps in range(kseg[k], kseg[k + 1], pair_block):
+            pe = min(ps + pair_block, kseg[k + 1])
+            for j in range(pe - ps):
+                xr = x[ins[ps + j]]
+                for at in range(full_a // 4):
+                    xs = xr[4 * at:4 * at + 4]
+                    xb = xbuf[at, j]
+                    xb[0] = xs[0]; xb[1] = xs[1]; xb[2] = xs[2]; xb[3] = xs[3]
+                gr = g[outs[ps + j]]
+                for bt in range(full_b // 16):
+                    gs = gr[16 * bt:16 * bt + 16]
+                    gb = gbuf[bt, j]
+                    gb[0] = gs[0]; gb[1] = gs[1]; gb[2] = gs[2]; gb[3] = gs[3]; gb[4] = gs[4]; gb[5] = gs[5]; gb[6] = gs[6]; gb[7] = gs[7]; gb[8] = gs[8]; gb[9] = gs[9]; gb[10] = gs[10]; gb[11] = gs[11]; gb[12] = gs[12]; gb[13] = gs[13]; gb[14] = gs[14]; gb[15] = gs[15]
+            for bt in range(full_b // 16):
+                gtile = gbuf[bt]
+                for at in range(full_a // 4):
+                    xtile = xbuf[at]
+                    c0_0 = zero; c0_1 = zero; c0_2 = zero; c0_3 = zero; c0_4 = zero; c0_5 = zero; c0_6 = zero; c0_7 = zero; c0_8 = zero; c0_9 = zero; c0_10 = zero; c0_11 = zero; c0_12 = zero; c0_13 = zero; c0_14 = zero; c0_15 = zero
+                    c1_0 = zero; c1_1 = zero; c1_2 = zero; c1_3 = zero; c1_4 = zero; c1_5 = zero; c1_6 = zero; c1_7 = zero; c1_8 = zero; c1_9 = zero; c1_10 = zero; c1_11 = zero; c1_12 = zero; c1_13 = zero; c1_14 = zero; c1_15 = zero
+                    c2_0 = zero; c2_1 = zero; c2_2 = zero; c2_3 = zero; c2_4 = zero; c2_5 = zero; c2_6 = zero; c2_7 = zero; c2_8 = zero; c2_9 = zero; c2_10 = zero; c2_11 = zero; c2_12 = zero; c2_13 = zero; c2_14 = zero; c2_15 = zero
+                    c3_0 = zero; c3_1 = zero; c3_2 = zero; c3_3 = zero; c3_4 = zero; c3_5 = zero; c3_6 = zero; c3_7 = zero; c3_8 = zero; c3_9 = zero; c3_10 = zero; c3_11 = zero; c3_12 = zero; c3_13 = zero; c3_14 = zero; c3_15 = zero
+                    for j in range(pe - ps):
+                        xr = xtile[j]
+                        gr = gtile[j]
+                        g0 = gr[0]; g1 = gr[1]; g2 = gr[2]; g3 = gr[3]; g4 = gr[4]; g5 = gr[5]; g6 = gr[6]; g7 = gr[7]; g8 = gr[8]; g9 = gr[9]; g10 = gr[10]; g11 = gr[11]; g12 = gr[12]; g13 = gr[13]; g14 = gr[14]; g15 = gr[15]
+                        x0 = xr[0]
+                        c0_0 += x0 * g0; c0_1 += x0 * g1; c0_2 += x0 * g2; c0_3 += x0 * g3; c0_4 += x0 * g4; c0_5 += x0 * g5; c0_6 += x0 * g6; c0_7 += x0 * g7; c0_8 += x0 * g8; c0_9 += x0 * g9; c0_10 += x0 * g10; c0_11 += x0 * g11; c0_12 += x0 * g12; c0_13 += x0 * g13; c0_14 += x0 * g14; c0_15 += x0 * g15
+                        x1 = xr[1]
+                        c1_0 += x1 * g0; c1_1 += x1 * g1; c1_2 += x1 * g2; c1_3 += x1 * g3; c1_4 += x1 * g4; c1_5 += x1 * g5; c1_6 += x1 * g6; c1_7 += x1 * g7; c1_8 += x1 * g8; c1_9 += x1 * g9; c1_10 += x1 * g10; c1_11 += x1 * g11; c1_12 += x1 * g12; c1_13 += x1 * g13; c1_14 += x1 * g14; c1_15 += x1 * g15
+                        x2 = xr[2]
+                        c2_0 += x2 * g0; c2_1 += x2 * g1; c2_2 += x2 * g2; c2_3 += x2 * g3; c2_4 += x2 * g4; c2_5 += x2 * g5; c2_6 += x2 * g6; c2_7 += x2 * g7; c2_8 += x2 * g8; c2_9 += x2 * g9; c2_10 += x2 * g10; c2_11 += x2 * g11; c2_12 += x2 * g12; c2_13 += x2 * g13; c2_14 += x2 * g14; c2_15 += x2 * g15
+                        x3 = xr[3]
+                        c3_0 += x3 * g0; c3_1 += x3 * g1; c3_2 += x3 * g2; c3_3 += x3 * g3; c3_4 += x3 * g4; c3_5 += x3 * g5; c3_6 += x3 * g6; c3_7 += x3 * g7; c3_8 += x3 * g8; c3_9 += x3 * g9; c3_10 += x3 * g10; c3_11 += x3 * g11; c3_12 += x3 * g12; c3_13 += x3 * g13; c3_14 += x3 * g14; c3_15 += x3 * g15
+                    grow = gw[k, 4 * at + 0, 16 * bt:16 * bt + 16]
+                    grow[0] += c0_0; grow[1] += c0_1; grow[2] += c0_2; grow[3] += c0_3; grow[4] += c0_4; grow[5] += c0_5; grow[6] += c0_6; grow[7] += c0_7; grow[8] += c0_8; grow[9] += c0_9; grow[10] += c0_10; grow[11] += c0_11; grow[12] += c0_12; grow[13] += c0_13; grow[14] += c0_14; grow[15] += c0_15
+                    grow = gw[k, 4 * at + 1, 16 * bt:16 * bt + 16]
+                    grow[0] += c1_0; grow[1] += c1_1; grow[2] += c1_2; grow[3] += c1_3; grow[4] += c1_4; grow[5] += c1_5; grow[6] += c1_6; grow[7] += c1_7; grow[8] += c1_8; grow[9] += c1_9; grow[10] += c1_10; grow[11] += c1_11; grow[12] += c1_12; grow[13] += c1_13; grow[14] += c1_14; grow[15] += c1_15
+                    grow = gw[k, 4 * at + 2, 16 * bt:16 * bt + 16]
+                    grow[0] += c2_0; grow[1] += c2_1; grow[2] += c2_2; grow[3] += c2_3; grow[4] += c2_4; grow[5] += c2_5; grow[6] += c2_6; grow[7] += c2_7; grow[8] += c2_8; grow[9] += c2_9; grow[10] += c2_10; grow[11] += c2_11; grow[12] += c2_12; grow[13] += c2_13; grow[14] += c2_14; grow[15] += c2_15
+                    grow = gw[k, 4 * at + 3, 16 * bt:16 * bt + 16]
+                    grow[0] += c3_0; grow[1] += c3_1; grow[2] += c3_2; grow[3] += c3_3; grow[4] += c3_4; grow[5] += c3_5; grow[6] += c3_6; grow[7] += c3_7; grow[8] += c3_8; grow[9] += c3_9; grow[10] += c3_10; grow[11] += c3_11; grow[12] += c3_12; grow[13] += c3_13; grow[14] += c3_14; grow[15] += c3_15
+            if full_a == cin and full_b == cout:
+                continue
+            for a in range(cin):
+                for b in range(cout):
+                    if a < full_a and b < full_b:
+                        continue
+                    acc = zero
+                    for p in range(ps, pe):
+                        acc += x[ins[p], a] * g[outs[p], b]
+                    gw[k, a, b] += acc
+
+
+def weight_grad_direct(x, gt, g, ins, outs, kseg, k_lo, k_hi, pair_block, gw):
     """``gw[k] += Σ_p x[ins[p]]ᵀ · g[outs[p]]`` over the pairs p of offset k (``kseg[k] : kseg[k + 1]``),
     for offsets ``k_lo ≤ k < k_hi``; ``gt[j]`` is ``g[:, 16j : 16j + 16]`` as contiguous rows. Tiles of 4
     input × 16 output channels sum ``pair_block`` pairs at a time (their rows stay in cache for every
-    tile), then are added to ``gw``: each entry sums its pairs in order, whatever the thread split."""
+    tile), then are added to ``gw``: each entry sums its pairs in order, whatever the thread split. For thin
+    layers (C_in · C_out ≤ 1024): there, copying the rows as ``weight_grad`` does costs more than it saves."""
     cin = x.shape[1]
     cout = g.shape[1]
     full_a = cin - cin % 4
@@ -164,3 +232,65 @@ def block_layout(ins, outs, offsets, sizes, kvol, block_rows, counts, ins_sorted
             outs_sorted[start[c]] = outs[q]
             start[c] += 1
         p += sizes[j]
+
+
+# Task functions: compiled as C callbacks for GOMP_parallel, with carray, as_pointer, omp_thread_num,
+# omp_num_threads and the compiled kernels (NAME_jit) put into this module by cpu_kernels.py first.
+
+def scatter_conv_task(data):
+    """One OpenMP thread's share of ``scatter_conv``: ranges t, t + T, … of a team of T (a runtime may
+    give fewer threads than asked for), the arguments unpacked from ``data`` (cpu_kernels.pack)."""
+    nr = carray(data, (1,), dtype=np.int64)[0]
+    d = carray(data, (1 + 2 * nr + 21,), dtype=np.int64)
+    b = 1 + 2 * nr
+    x = carray(as_pointer(d[b + 0]), (d[b + 1], d[b + 2],), dtype=np.float32)
+    w = carray(as_pointer(d[b + 3]), (d[b + 4], d[b + 5], d[b + 6],), dtype=np.float32)
+    wt = carray(as_pointer(d[b + 7]), (d[b + 8], d[b + 9], d[b + 10], d[b + 11],), dtype=np.float32)
+    ins = carray(as_pointer(d[b + 12]), (d[b + 13],), dtype=np.int32)
+    outs = carray(as_pointer(d[b + 14]), (d[b + 15],), dtype=np.int32)
+    seg = carray(as_pointer(d[b + 16]), (d[b + 17],), dtype=np.int64)
+    out = carray(as_pointer(d[b + 18]), (d[b + 19], d[b + 20],), dtype=np.float32)
+    for r in range(omp_thread_num(), nr, omp_num_threads()):
+        lo = d[1 + 2 * r]
+        hi = d[2 + 2 * r]
+        scatter_conv_jit(x, w, wt, ins, outs, seg, lo, hi, out)
+
+
+def weight_grad_task(data):
+    """One OpenMP thread's share of ``weight_grad``: ranges t, t + T, … of a team of T (a runtime may
+    give fewer threads than asked for), the arguments unpacked from ``data`` (cpu_kernels.pack)."""
+    nr = carray(data, (1,), dtype=np.int64)[0]
+    d = carray(data, (1 + 2 * nr + 17,), dtype=np.int64)
+    b = 1 + 2 * nr
+    x = carray(as_pointer(d[b + 0]), (d[b + 1], d[b + 2],), dtype=np.float32)
+    g = carray(as_pointer(d[b + 3]), (d[b + 4], d[b + 5],), dtype=np.float32)
+    ins = carray(as_pointer(d[b + 6]), (d[b + 7],), dtype=np.int32)
+    outs = carray(as_pointer(d[b + 8]), (d[b + 9],), dtype=np.int32)
+    kseg = carray(as_pointer(d[b + 10]), (d[b + 11],), dtype=np.int64)
+    pair_block = d[b + 12]
+    gw = carray(as_pointer(d[b + 13]), (d[b + 14], d[b + 15], d[b + 16],), dtype=np.float32)
+    for r in range(omp_thread_num(), nr, omp_num_threads()):
+        lo = d[1 + 2 * r]
+        hi = d[2 + 2 * r]
+        weight_grad_jit(x, g, ins, outs, kseg, lo, hi, pair_block, gw)
+
+
+def weight_grad_direct_task(data):
+    """One OpenMP thread's share of ``weight_grad_direct``: ranges t, t + T, … of a team of T (a runtime may
+    give fewer threads than asked for), the arguments unpacked from ``data`` (cpu_kernels.pack)."""
+    nr = carray(data, (1,), dtype=np.int64)[0]
+    d = carray(data, (1 + 2 * nr + 21,), dtype=np.int64)
+    b = 1 + 2 * nr
+    x = carray(as_pointer(d[b + 0]), (d[b + 1], d[b + 2],), dtype=np.float32)
+    gt = carray(as_pointer(d[b + 3]), (d[b + 4], d[b + 5], d[b + 6],), dtype=np.float32)
+    g = carray(as_pointer(d[b + 7]), (d[b + 8], d[b + 9],), dtype=np.float32)
+    ins = carray(as_pointer(d[b + 10]), (d[b + 11],), dtype=np.int32)
+    outs = carray(as_pointer(d[b + 12]), (d[b + 13],), dtype=np.int32)
+    kseg = carray(as_pointer(d[b + 14]), (d[b + 15],), dtype=np.int64)
+    pair_block = d[b + 16]
+    gw = carray(as_pointer(d[b + 17]), (d[b + 18], d[b + 19], d[b + 20],), dtype=np.float32)
+    for r in range(omp_thread_num(), nr, omp_num_threads()):
+        lo = d[1 + 2 * r]
+        hi = d[2 + 2 * r]
+        weight_grad_direct_jit(x, gt, g, ins, outs, kseg, lo, hi, pair_block, gw)
+

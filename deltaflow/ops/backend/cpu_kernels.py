@@ -2,34 +2,43 @@
 
 - ``numba``: the fused gather–GEMM–scatter of ``_fused_kernels.py`` compiled by numba (a wheel: no
   compiler at install or at run). Compiled on first use (about 10 s) and cached on disk beside its
-  source (or in numba's user cache), so later processes load it in well under a second.
+  source (or in numba's user cache), so later processes load it in about a second.
 - ``torch``: the pure-PyTorch path of ``torch_backend.py`` (gather, per-offset GEMM, scatter). Used
   when numba is not importable, for other dtypes than float32, off the CPU, and where
   ``DELTAFLOW_CPU_KERNEL=torch`` (or :func:`set_cpu_kernel`) asks for it.
 
-numba's own threading layer is not used: a kernel call is split into contiguous ranges of output
-blocks run by Python threads (the kernels release the GIL), as many as torch's current thread count —
-which is what the thread policy set for this step — so a busy machine is handled by one policy and no
-second thread pool spins beside torch's. Each block is computed whole by one thread, so results are the
+A kernel call is split into contiguous ranges of output blocks (or offsets), as many as torch's current
+thread count — which is what the thread policy set for this step. The ranges run on torch's own OpenMP
+team: each kernel has a task function compiled as a C callback, handed to the ``GOMP_parallel`` of the
+OpenMP runtime torch loaded (libgomp's stable entry point, also exported by LLVM's and Intel's
+runtimes). Its threads are the ones torch's ops just used, still spinning for work, so they start at once
+and no second pool competes with them: with Python threads instead (the fallback where no such runtime is
+found), a 16-channel conv right after a torch op ran no faster on 2 threads than on 1 (5.0 ms both; torch's
+idle threads spin for a while and took the second core), and numba's own OpenMP layer brings a second
+libgomp whose pool spins beside torch's. Each block is computed whole by one thread, so results are the
 same bits at any thread count.
 """
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import importlib.util
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import torch
 
 CPU_KERNELS = ("numba", "torch")
 _forced: str | None = None
-_lock = threading.Lock()
+_lock = threading.RLock()   # compiling the tasks compiles the kernels they call
 _compiled: dict[str, object] = {}
 _failure: str | None = None
 _pool: ThreadPoolExecutor | None = None
+_omp: dict | None = None          # {"tasks": {name: address}, "parallel": GOMP_parallel, "library": path}
+_omp_failure: str | None = None
 
 
 def set_cpu_kernel(name: str | None) -> None:
@@ -91,7 +100,8 @@ def cpu_kernel_name() -> str:
         return f"torch (pure PyTorch gather–GEMM–scatter; numba kernel unavailable: {_failure})"
     import numba
 
-    return f"numba {numba.__version__} (fused gather–GEMM–scatter, register-tiled 4×16)"
+    return (f"numba {numba.__version__} (fused gather–GEMM–scatter, register-tiled 4×16; up to 128 output "
+            f"channels, wider convs on the torch path) on {parallel_runtime()}")
 
 
 def _kernel(name: str):
@@ -117,8 +127,10 @@ def _kernel(name: str):
 SIGNATURES = {
     "scatter_conv": "void(float32[:, ::1], float32[:, :, ::1], float32[:, :, :, ::1], int32[::1], int32[::1], "
                     "int64[::1], int64, int64, float32[:, ::1])",
-    "weight_grad": "void(float32[:, ::1], float32[:, :, ::1], float32[:, ::1], int32[::1], int32[::1], int64[::1], "
-                   "int64, int64, int64, float32[:, :, ::1])",
+    "weight_grad": "void(float32[:, ::1], float32[:, ::1], int32[::1], int32[::1], int64[::1], int64, int64, int64, "
+                   "float32[:, :, ::1])",
+    "weight_grad_direct": "void(float32[:, ::1], float32[:, :, ::1], float32[:, ::1], int32[::1], int32[::1], "
+                          "int64[::1], int64, int64, int64, float32[:, :, ::1])",
     "block_layout": "void(int64[::1], int64[::1], int64[::1], int64[::1], int64, int64, int64[::1], int32[::1], "
                     "int32[::1])",
 }
@@ -137,10 +149,12 @@ def _compile(name: str):
     previous = numba_config.SLP_VECTORIZE
     numba_config.SLP_VECTORIZE = 1
     try:
-        return numba.njit(SIGNATURES[name], nogil=True, cache=True, boundscheck=False,
-                          fastmath={"contract"})(getattr(_fused_kernels, name))
+        kernel = numba.njit(SIGNATURES[name], nogil=True, cache=True, boundscheck=False,
+                            fastmath={"contract"})(getattr(_fused_kernels, name))
     finally:
         numba_config.SLP_VECTORIZE = previous
+    setattr(_fused_kernels, f"{name}_jit", kernel)   # what its task function calls
+    return kernel
 
 
 def _executor(workers: int) -> ThreadPoolExecutor:
@@ -150,16 +164,131 @@ def _executor(workers: int) -> ThreadPoolExecutor:
     return _pool
 
 
+def _openmp_library() -> str | None:
+    """The OpenMP runtime this process has loaded (torch's), from /proc/self/maps; None elsewhere."""
+    try:
+        maps = Path("/proc/self/maps").read_text().splitlines()
+    except OSError:
+        return None
+    found = []
+    for line in maps:
+        path = line.split()[-1] if line.split() else ""
+        name = os.path.basename(path)
+        if path.startswith("/") and name.startswith(("libgomp", "libiomp5", "libomp")) and ".so" in name:
+            found.append(path)
+    if not found:
+        return None
+    torch_dir = str(Path(torch.__file__).resolve().parent)
+    return next((p for p in found if p.startswith(torch_dir)), found[0])
+
+
+def _openmp_tasks() -> dict | None:
+    """The kernels' task functions as C callbacks and the runtime's GOMP_parallel, or None (then
+    ``_omp_failure`` says why, and calls fall back to Python threads)."""
+    global _omp, _omp_failure
+    if _omp is not None or _omp_failure is not None:
+        return _omp
+    with _lock:
+        if _omp is not None or _omp_failure is not None:
+            return _omp
+        try:
+            _omp = _compile_tasks()
+        except Exception as exc:
+            _omp_failure = f"{type(exc).__name__}: {exc}"
+        return _omp
+
+
+def _compile_tasks() -> dict:
+    import llvmlite.binding as llvm
+    import numba
+    from numba import types
+    from numba.core import cgutils
+    from numba.extending import intrinsic
+
+    from deltaflow.ops.backend import _fused_kernels
+    from deltaflow.ops.backend.fused_kernels_source import TASK_ARGS
+
+    library = _openmp_library()
+    if library is None:
+        raise RuntimeError("no OpenMP runtime loaded in this process")
+    runtime = ctypes.CDLL(library)
+    parallel = runtime.GOMP_parallel
+    parallel.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint, ctypes.c_uint]
+    parallel.restype = None
+    llvm.load_library_permanently(library)   # the compiled tasks call its omp_get_thread_num by name
+
+    @intrinsic
+    def as_pointer(typingctx, address):
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], cgutils.voidptr_t)
+        return types.voidptr(address), codegen
+
+    _fused_kernels.carray = numba.carray
+    _fused_kernels.as_pointer = as_pointer
+    _fused_kernels.omp_thread_num = types.ExternalFunction("omp_get_thread_num", types.int32())
+    _fused_kernels.omp_num_threads = types.ExternalFunction("omp_get_num_threads", types.int32())
+    tasks = {}
+    for name in TASK_ARGS:
+        if _kernel(name) is None:
+            raise RuntimeError(f"kernel {name} unavailable: {_failure}")
+        task = numba.cfunc(types.void(types.voidptr), cache=True)(getattr(_fused_kernels, f"{name}_task"))
+        tasks[name] = task.address
+    return {"tasks": tasks, "parallel": parallel, "library": library}
+
+
 def split_blocks(block_pairs: np.ndarray, parts: int) -> list[tuple[int, int]]:
     """Contiguous block ranges holding about equal numbers of pairs (``block_pairs``: pairs per block)."""
     n = len(block_pairs)
     if parts <= 1 or n <= 1:
         return [(0, n)]
     cum = np.cumsum(block_pairs)
-    total = int(cum[-1]) if n else 0
+    total = int(cum[-1])
     cuts = [0] + [int(np.searchsorted(cum, total * j / parts)) for j in range(1, parts)] + [n]
     cuts = sorted(set(min(max(c, 0), n) for c in cuts))
     return [(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+
+
+def pack(ranges: list[tuple[int, int]], args: list) -> np.ndarray:
+    """A task's int64 argument array: range count, the ranges, then each argument (an array: its address
+    and shape; an integer: itself), in the order of ``TASK_ARGS`` without lo / hi."""
+    out = [len(ranges)]
+    for lo, hi in ranges:
+        out += [lo, hi]
+    for a in args:
+        if isinstance(a, np.ndarray):
+            if not a.flags.c_contiguous:
+                raise ValueError("task arrays must be C-contiguous")
+            out += [a.ctypes.data, *a.shape]
+        else:
+            out.append(int(a))
+    return np.array(out, dtype=np.int64)
+
+
+def run_ranges(name: str, before: tuple, after: tuple, ranges: list[tuple[int, int]]) -> None:
+    """``kernel(*before, lo, hi, *after)`` for every range, one range per thread: on torch's OpenMP team
+    where it can be reached, else on Python threads (the kernels release the GIL)."""
+    kern = _kernel(name)
+    if len(ranges) == 1:
+        kern(*before, ranges[0][0], ranges[0][1], *after)
+        return
+    omp = _openmp_tasks()
+    if omp is not None:
+        packed = pack(ranges, list(before) + list(after))
+        omp["parallel"](omp["tasks"][name], packed.ctypes.data, len(ranges), 0)
+        return
+    pool = _executor(len(ranges) - 1)
+    futures = [pool.submit(kern, *before, lo, hi, *after) for lo, hi in ranges[1:]]
+    kern(*before, ranges[0][0], ranges[0][1], *after)
+    for f in futures:
+        f.result()
+
+
+def parallel_runtime() -> str:
+    """How kernel calls are spread over threads, for ``deltaflow info``."""
+    omp = _openmp_tasks()
+    if omp is not None:
+        return f"torch's OpenMP team ({os.path.basename(omp['library'])})"
+    return f"Python threads (no OpenMP runtime to share: {_omp_failure})"
 
 
 def block_layout(ins: np.ndarray, outs: np.ndarray, offsets: np.ndarray, sizes: np.ndarray, kvol: int,
@@ -179,45 +308,38 @@ MIN_FMAS_PER_THREAD = 4_000_000
 def run_scatter_conv(x: np.ndarray, w: np.ndarray, ins: np.ndarray, outs: np.ndarray, seg: np.ndarray,
                      block_pairs: np.ndarray, out: np.ndarray) -> None:
     """``out[outs[p]] += x[ins[p]] @ w[k]`` over every block, on torch's current thread count."""
-    kern = _kernel("scatter_conv")
     cin, cout = w.shape[1], w.shape[2]
     full = cout - cout % 16
     # (K, C_in, C_out) → (K, tiles, C_in, 16): each tile's weights as contiguous rows
     wt = np.ascontiguousarray(w[:, :, :full].reshape(w.shape[0], cin, full // 16, 16).transpose(0, 2, 1, 3))
     fmas = int(block_pairs.sum()) * cin * cout
     ranges = split_blocks(block_pairs, min(torch.get_num_threads(), max(1, fmas // MIN_FMAS_PER_THREAD)))
-    if len(ranges) == 1:
-        kern(x, w, wt, ins, outs, seg, ranges[0][0], ranges[0][1], out)
-        return
-    pool = _executor(len(ranges) - 1)
-    futures = [pool.submit(kern, x, w, wt, ins, outs, seg, lo, hi, out) for lo, hi in ranges[1:]]
-    kern(x, w, wt, ins, outs, seg, ranges[0][0], ranges[0][1], out)
-    for f in futures:
-        f.result()
+    run_ranges("scatter_conv", (x, w, wt, ins, outs, seg), (out,), ranges)
 
 
 # Pairs summed per register tile pass of the weight gradient: their rows (≤ 256 · (C_in + C_out) floats)
 # stay in L2 while every tile of the offset reads them.
 WEIGHT_GRAD_PAIR_BLOCK = 256
+# Up to this C_in · C_out the weight gradient reads the pairs' rows where they are (``weight_grad_direct``);
+# above it, it copies each block's rows into tile-major buffers first (``weight_grad``). Measured on the
+# level-1 map of the real AV2 frame (1 thread, GFLOP/s direct → buffered): 16² 17.5 → 10.0, 32² 13.4 →
+# 13.2, 64² 17.0 → 20.6.
+DIRECT_WEIGHT_GRAD_MAX = 32 * 32
 
 
 def run_weight_grad(x: np.ndarray, g: np.ndarray, ins: np.ndarray, outs: np.ndarray, kseg: np.ndarray,
                     gw: np.ndarray) -> None:
     """``gw[k] += Σ_p x[ins[p]]ᵀ g[outs[p]]`` for every offset k, offsets split over torch's thread count
     (each offset whole on one thread)."""
-    kern = _kernel("weight_grad")
-    cout = g.shape[1]
-    full = cout - cout % 16
-    gt = np.ascontiguousarray(g[:, :full].reshape(g.shape[0], full // 16, 16).transpose(1, 0, 2))
+    cin, cout = x.shape[1], g.shape[1]
+    if cin * cout <= DIRECT_WEIGHT_GRAD_MAX:
+        full = cout - cout % 16
+        gt = np.ascontiguousarray(g[:, :full].reshape(g.shape[0], full // 16, 16).transpose(1, 0, 2))
+        args = (x, gt, g, ins, outs, kseg)
+    else:
+        args = (x, g, ins, outs, kseg)
     per_offset = np.diff(kseg)
-    fmas = int(per_offset.sum()) * x.shape[1] * cout
+    fmas = int(per_offset.sum()) * cin * cout
     ranges = split_blocks(per_offset, min(torch.get_num_threads(), max(1, fmas // MIN_FMAS_PER_THREAD)))
-    args = (x, gt, g, ins, outs, kseg)
-    if len(ranges) == 1:
-        kern(*args, ranges[0][0], ranges[0][1], WEIGHT_GRAD_PAIR_BLOCK, gw)
-        return
-    pool = _executor(len(ranges) - 1)
-    futures = [pool.submit(kern, *args, lo, hi, WEIGHT_GRAD_PAIR_BLOCK, gw) for lo, hi in ranges[1:]]
-    kern(*args, ranges[0][0], ranges[0][1], WEIGHT_GRAD_PAIR_BLOCK, gw)
-    for f in futures:
-        f.result()
+    name = "weight_grad_direct" if cin * cout <= DIRECT_WEIGHT_GRAD_MAX else "weight_grad"
+    run_ranges(name, args, (WEIGHT_GRAD_PAIR_BLOCK, gw), ranges)

@@ -61,11 +61,76 @@ def _pairs(rows: int, indent: str) -> list[str]:
 def _weight_grad() -> list[str]:
     i = "                    "
     lines = [
-        "def weight_grad(x, gt, g, ins, outs, kseg, k_lo, k_hi, pair_block, gw):",
+        "def weight_grad(x, g, ins, outs, kseg, k_lo, k_hi, pair_block, gw):",
+        '    """``gw[k] += Σ_p x[ins[p]]ᵀ · g[outs[p]]`` over the pairs p of offset k (``kseg[k] : kseg[k + 1]``),',
+        "    for offsets ``k_lo ≤ k < k_hi``. ``pair_block`` pairs at a time, their rows are first copied into",
+        "    tile-major buffers (4 input channels, 16 output channels of each pair side by side), which every",
+        "    4 × 16 register tile then reads in order; the tile's sums are added to ``gw``. Each entry sums its",
+        '    pairs in order, whatever the thread split."""',
+        "    cin = x.shape[1]",
+        "    cout = g.shape[1]",
+        "    full_a = cin - cin % 4",
+        "    full_b = cout - cout % 16",
+        "    zero = np.float32(0.0)",
+        "    xbuf = np.empty((full_a // 4, pair_block, 4), dtype=np.float32)",
+        "    gbuf = np.empty((full_b // 16, pair_block, 16), dtype=np.float32)",
+        "    for k in range(k_lo, k_hi):",
+        "        for ps in range(kseg[k], kseg[k + 1], pair_block):",
+        "            pe = min(ps + pair_block, kseg[k + 1])",
+        "            for j in range(pe - ps):",
+        "                xr = x[ins[ps + j]]",
+        "                for at in range(full_a // 4):",
+        "                    xs = xr[4 * at:4 * at + 4]",
+        "                    xb = xbuf[at, j]",
+        "                    " + "; ".join(f"xb[{t}] = xs[{t}]" for t in range(4)),
+        "                gr = g[outs[ps + j]]",
+        "                for bt in range(full_b // 16):",
+        "                    gs = gr[16 * bt:16 * bt + 16]",
+        "                    gb = gbuf[bt, j]",
+        "                    " + "; ".join(f"gb[{t}] = gs[{t}]" for t in range(TILE)),
+        "            for bt in range(full_b // 16):",
+        "                gtile = gbuf[bt]",
+        "                for at in range(full_a // 4):",
+        "                    xtile = xbuf[at]",
+    ]
+    for r in range(ROWS):
+        lines.append(i + "; ".join(f"c{r}_{t} = zero" for t in range(TILE)))
+    lines.append(i + "for j in range(pe - ps):")
+    lines.append(i + "    xr = xtile[j]")
+    lines.append(i + "    gr = gtile[j]")
+    lines.append(i + "    " + "; ".join(f"g{t} = gr[{t}]" for t in range(TILE)))
+    for r in range(ROWS):
+        lines.append(i + f"    x{r} = xr[{r}]")
+        lines.append(i + "    " + "; ".join(f"c{r}_{t} += x{r} * g{t}" for t in range(TILE)))
+    for r in range(ROWS):
+        lines.append(i + f"grow = gw[k, 4 * at + {r}, 16 * bt:16 * bt + 16]")
+        lines.append(i + "; ".join(f"grow[{t}] += c{r}_{t}" for t in range(TILE)))
+    # Input channels past the last 4-tile, and output channels past the last 16-tile: plain loops.
+    lines += [
+        "            if full_a == cin and full_b == cout:",
+        "                continue",
+        "            for a in range(cin):",
+        "                for b in range(cout):",
+        "                    if a < full_a and b < full_b:",
+        "                        continue",
+        "                    acc = zero",
+        "                    for p in range(ps, pe):",
+        "                        acc += x[ins[p], a] * g[outs[p], b]",
+        "                    gw[k, a, b] += acc",
+        "",
+    ]
+    return lines
+
+
+def _weight_grad_direct() -> list[str]:
+    i = "                    "
+    lines = [
+        "def weight_grad_direct(x, gt, g, ins, outs, kseg, k_lo, k_hi, pair_block, gw):",
         '    """``gw[k] += Σ_p x[ins[p]]ᵀ · g[outs[p]]`` over the pairs p of offset k (``kseg[k] : kseg[k + 1]``),',
         "    for offsets ``k_lo ≤ k < k_hi``; ``gt[j]`` is ``g[:, 16j : 16j + 16]`` as contiguous rows. Tiles of 4",
         "    input × 16 output channels sum ``pair_block`` pairs at a time (their rows stay in cache for every",
-        "    tile), then are added to ``gw``: each entry sums its pairs in order, whatever the thread split.\"\"\"",
+        "    tile), then are added to ``gw``: each entry sums its pairs in order, whatever the thread split. For thin",
+        "    layers (C_in · C_out ≤ 1024): there, copying the rows as ``weight_grad`` does costs more than it saves.\"\"\"",
         "    cin = x.shape[1]",
         "    cout = g.shape[1]",
         "    full_a = cin - cin % 4",
@@ -136,6 +201,58 @@ def block_layout(ins, outs, offsets, sizes, kvol, block_rows, counts, ins_sorted
 '''
 
 
+# The kernels run on an OpenMP team (cpu_kernels.py) through one task function each: ``GOMP_parallel``
+# calls it on every thread with one int64 array — the range count, each thread's (lo, hi), then every
+# other argument (an array as its address and shape, an integer as itself). Argument kinds, in order:
+# (name, "f32"/"i32"/"i64" and ndim) for arrays, (name, None) for integers, ("lo"/"hi") for the range.
+TASK_ARGS = {
+    "scatter_conv": [("x", "f32", 2), ("w", "f32", 3), ("wt", "f32", 4), ("ins", "i32", 1), ("outs", "i32", 1),
+                     ("seg", "i64", 1), "lo", "hi", ("out", "f32", 2)],
+    "weight_grad": [("x", "f32", 2), ("g", "f32", 2), ("ins", "i32", 1), ("outs", "i32", 1), ("kseg", "i64", 1),
+                    "lo", "hi", ("pair_block", None, 0), ("gw", "f32", 3)],
+    "weight_grad_direct": [("x", "f32", 2), ("gt", "f32", 3), ("g", "f32", 2), ("ins", "i32", 1),
+                           ("outs", "i32", 1), ("kseg", "i64", 1), "lo", "hi", ("pair_block", None, 0),
+                           ("gw", "f32", 3)],
+}
+DTYPES = {"f32": "np.float32", "i32": "np.int32", "i64": "np.int64"}
+
+
+def task_slots(name: str) -> int:
+    """int64 slots of a task's arguments after its ranges."""
+    return sum(1 + a[2] if a[1] else 1 for a in TASK_ARGS[name] if not isinstance(a, str))
+
+
+def _task(name: str) -> list[str]:
+    lines = [
+        f"def {name}_task(data):",
+        f'    """One OpenMP thread\'s share of ``{name}``: ranges t, t + T, … of a team of T (a runtime may',
+        '    give fewer threads than asked for), the arguments unpacked from ``data`` (cpu_kernels.pack)."""',
+        "    nr = carray(data, (1,), dtype=np.int64)[0]",
+        f"    d = carray(data, (1 + 2 * nr + {task_slots(name)},), dtype=np.int64)",
+        "    b = 1 + 2 * nr",
+    ]
+    slot, call = 0, []
+    for a in TASK_ARGS[name]:
+        if isinstance(a, str):
+            call.append(a)
+            continue
+        arg, kind, ndim = a
+        if kind is None:
+            lines.append(f"    {arg} = d[b + {slot}]")
+            slot += 1
+        else:
+            shape = ", ".join(f"d[b + {slot + 1 + i}]" for i in range(ndim))
+            lines.append(f"    {arg} = carray(as_pointer(d[b + {slot}]), ({shape},), dtype={DTYPES[kind]})")
+            slot += 1 + ndim
+        call.append(arg)
+    lines.append("    for r in range(omp_thread_num(), nr, omp_num_threads()):")
+    lines.append("        lo = d[1 + 2 * r]")
+    lines.append("        hi = d[2 + 2 * r]")
+    lines.append(f"        {name}_jit({', '.join(call)})")
+    lines.append("")
+    return lines
+
+
 def render() -> str:
     body = [
         HEADER,
@@ -166,7 +283,14 @@ def render() -> str:
         "",
         "",
         *_weight_grad(),
+        "",
+        *_weight_grad_direct(),
         LAYOUT,
+        "",
+        "# Task functions: compiled as C callbacks for GOMP_parallel, with carray, as_pointer, omp_thread_num,",
+        "# omp_num_threads and the compiled kernels (NAME_jit) put into this module by cpu_kernels.py first.",
+        "",
+        *[line for name in TASK_ARGS for line in _task(name) + [""]],
     ]
     return "\n".join(body)
 
