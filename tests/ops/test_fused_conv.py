@@ -65,7 +65,7 @@ def test_forward_equals_the_torch_path(layer, c_in, c_out):
 
 
 @pytest.mark.parametrize("layer", ["subm", "down", "up", "random"])
-@pytest.mark.parametrize("c_in, c_out", [(16, 16), (20, 37), (3, 5), (48, 40), (64, 32)])   # direct, buffered
+@pytest.mark.parametrize("c_in, c_out", [(16, 16), (20, 37), (3, 5), (48, 40), (64, 32), (80, 64)])   # weight grad: direct, buffered, torch
 def test_gradients_equal_the_torch_path_to_round_off(layer, c_in, c_out):
     in_idx, out_idx, n_in, n_out, centre = _random_pairs(1) if layer == "random" else _maps(layer, seed=4)
     g = torch.Generator().manual_seed(2)

@@ -325,6 +325,9 @@ WEIGHT_GRAD_PAIR_BLOCK = 256
 # level-1 map of the real AV2 frame (1 thread, GFLOP/s direct → buffered): 16² 17.5 → 10.0, 32² 13.4 →
 # 13.2, 64² 17.0 → 20.6.
 DIRECT_WEIGHT_GRAD_MAX = 32 * 32
+# Above this C_in · C_out the weight gradient is the torch path's GEMM per offset over gathered rows
+# (MKL runs a long-inner-dimension GEMM near its roof; the kernel reached 20 GFLOP/s a thread at 64²).
+FUSED_WEIGHT_GRAD_MAX = 64 * 64
 
 
 def run_weight_grad(x: np.ndarray, g: np.ndarray, ins: np.ndarray, outs: np.ndarray, kseg: np.ndarray,

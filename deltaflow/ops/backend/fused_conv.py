@@ -21,7 +21,9 @@ At 16–64 channels the torch path is memory-bound (a 233k × 16 GEMM streams 30
   2.7× the gathered rows, no faster at 16 channels.
 The weight gradient is a kernel of its own (``weight_grad``): per offset, tiles of 4 × 16 weight entries
 summed over blocks of 256 pairs whose rows stay in cache; the torch path gathers both rows of every pair
-and runs one GEMM per offset.
+and runs one GEMM per offset, which stays the faster one from C_in · C_out > 64² (training step of the
+leaderboard preset, 2 threads: 1.14× the old step with every weight gradient fused). Each part of a
+backward (input gradient, weight gradient) takes the path that pays for its shape.
 """
 from __future__ import annotations
 
@@ -87,12 +89,17 @@ class FusedConv(torch.autograd.Function):
         feats, wk = ctx.saved_tensors
         plan = ctx.plan
         grad_out = grad_out.contiguous()
-        grad_feats = grad_w = None
-        if ctx.needs_input_grad[0]:
+        kvol, c_in, c_out = wk.shape
+        need_x, need_w = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
+        # The input gradient is a conv C_out → C_in over the transposed pairs: fused where that shape pays.
+        fuse_x = need_x and cpu_kernels.use_fused(grad_out, kvol, c_out, c_in)
+        fuse_w = need_w and c_in * c_out <= cpu_kernels.FUSED_WEIGHT_GRAD_MAX
+        grad_feats, grad_w = plan.torch_backward(feats, wk, grad_out, need_x and not fuse_x, need_w and not fuse_w)
+        if fuse_x:
             grad_feats = fused_products(grad_out, wk.transpose(1, 2), plan.layout_transposed(), plan.n_in,
                                         plan.centre)
-        if ctx.needs_input_grad[1]:
-            gw = torch.zeros((wk.shape[0], wk.shape[1], wk.shape[2]), dtype=wk.dtype)
+        if fuse_w:
+            gw = torch.zeros((kvol, c_in, c_out), dtype=wk.dtype)
             if plan.centre >= 0:
                 gw[plan.centre] = feats.T @ grad_out
             ins, outs, kseg = plan.offset_major()

@@ -93,6 +93,32 @@ class PairPlan:
                 self._chunks.append(_Chunk(group, self.in_idx, self.out_idx, self.n_in, self.n_out))
         return self._chunks
 
+    def torch_backward(self, feats, wk, grad_out, need_x: bool, need_w: bool):
+        """The torch path's gradients over this plan: per chunk, one gather of the pairs' output
+        gradients (and, for the weights, of their inputs), a GEMM per offset, and for the input
+        gradient one CSR product that sums the pairs into their input rows. (None where not needed.)"""
+        centre = self.centre
+        grad_feats = grad_w = None
+        if need_x:
+            grad_feats = grad_out @ wk[centre].T if centre >= 0 else torch.zeros_like(feats)
+        if need_w:
+            grad_w = torch.zeros(wk.shape, dtype=wk.dtype, device=wk.device)
+            if centre >= 0:
+                grad_w[centre] = feats.T @ grad_out
+        if not (need_x or need_w):
+            return grad_feats, grad_w
+        for chunk in self.chunks:
+            g = grad_out.index_select(0, chunk.scatter_rows)
+            if need_w:
+                x = feats.index_select(0, chunk.gather_rows)
+                start = 0
+                for k, n in zip(chunk.offsets, chunk.sizes):
+                    torch.mm(x[start:start + n].T, g[start:start + n], out=grad_w[k])
+                    start += n
+            if need_x:
+                grad_feats += chunk.to_in(feats.dtype) @ chunk.per_offset_mm(g, wk, transpose=True)
+        return grad_feats, grad_w
+
     def layout(self):
         """Pairs by output block, for the fused kernel's forward."""
         if "forward" not in self._layouts:
@@ -144,27 +170,8 @@ class _PlannedConv(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_out):
         feats, wk = ctx.saved_tensors
-        plan = ctx.plan
-        centre = plan.centre
-        need_x, need_w = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
-        grad_out = grad_out.contiguous()
-        grad_feats = grad_w = None
-        if need_x:
-            grad_feats = grad_out @ wk[centre].T if centre >= 0 else torch.zeros_like(feats)
-        if need_w:
-            grad_w = torch.zeros(wk.shape, dtype=wk.dtype, device=wk.device)
-            if centre >= 0:
-                grad_w[centre] = feats.T @ grad_out
-        for chunk in plan.chunks:
-            g = grad_out.index_select(0, chunk.scatter_rows)
-            if need_w:
-                x = feats.index_select(0, chunk.gather_rows)
-                start = 0
-                for k, n in zip(chunk.offsets, chunk.sizes):
-                    torch.mm(x[start:start + n].T, g[start:start + n], out=grad_w[k])
-                    start += n
-            if need_x:
-                grad_feats += chunk.to_in(feats.dtype) @ chunk.per_offset_mm(g, wk, transpose=True)
+        grad_feats, grad_w = ctx.plan.torch_backward(feats, wk, grad_out.contiguous(), ctx.needs_input_grad[0],
+                                                     ctx.needs_input_grad[1])
         return grad_feats, grad_w, None
 
 
