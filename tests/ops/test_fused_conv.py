@@ -150,3 +150,15 @@ def test_a_network_trains_the_same_on_both_kernels():
     (ya, ga), (yb, gb) = res["torch"], res["numba"]
     assert (ya - yb).abs().max().item() <= 1e-5 * ya.abs().max().item()
     assert ((ga - gb).norm() / ga.norm()).item() <= 1e-5
+
+
+def test_info_names_the_kernel_in_use(capsys):
+    from deltaflow.cli.main import main
+
+    assert main(["info"]) == 0
+    line = next(l for l in capsys.readouterr().out.splitlines() if l.startswith("cpu conv"))
+    assert "numba" in line and "fused gather–GEMM–scatter" in line
+    with cpu_kernels.using_cpu_kernel("torch"):
+        assert main(["info"]) == 0
+    line = next(l for l in capsys.readouterr().out.splitlines() if l.startswith("cpu conv"))
+    assert line.split()[2] == "torch"

@@ -58,6 +58,38 @@ def _pairs(rows: int, indent: str) -> list[str]:
     return lines
 
 
+_WEIGHT_GRAD_SHAPES = [
+    "    cin = x.shape[1]",
+    "    cout = g.shape[1]",
+    "    full_a = cin - cin % 4",
+    "    full_b = cout - cout % 16",
+    "    zero = np.float32(0.0)",
+]
+# Input channels past the last 4-tile, and output channels past the last 16-tile: plain loops.
+_WEIGHT_GRAD_TAIL = [
+    "            if full_a == cin and full_b == cout:",
+    "                continue",
+    "            for a in range(cin):",
+    "                for b in range(cout):",
+    "                    if a < full_a and b < full_b:",
+    "                        continue",
+    "                    acc = zero",
+    "                    for p in range(ps, pe):",
+    "                        acc += x[ins[p], a] * g[outs[p], b]",
+    "                    gw[k, a, b] += acc",
+    "",
+]
+
+
+def _accumulate_tile(indent: str, x_of_row: str) -> list[str]:
+    """The weight gradient's 4 × 16 tile over one pair: ``xr`` / ``gr`` are the pair's rows."""
+    lines = [indent + "; ".join(f"g{t} = gr[{t}]" for t in range(TILE))]
+    for r in range(ROWS):
+        lines.append(indent + f"x{r} = xr[{x_of_row.format(r=r)}]")
+        lines.append(indent + "; ".join(f"c{r}_{t} += x{r} * g{t}" for t in range(TILE)))
+    return lines
+
+
 def _weight_grad() -> list[str]:
     i = "                    "
     lines = [
@@ -67,11 +99,7 @@ def _weight_grad() -> list[str]:
         "    tile-major buffers (4 input channels, 16 output channels of each pair side by side), which every",
         "    4 × 16 register tile then reads in order; the tile's sums are added to ``gw``. Each entry sums its",
         '    pairs in order, whatever the thread split."""',
-        "    cin = x.shape[1]",
-        "    cout = g.shape[1]",
-        "    full_a = cin - cin % 4",
-        "    full_b = cout - cout % 16",
-        "    zero = np.float32(0.0)",
+        *_WEIGHT_GRAD_SHAPES,
         "    xbuf = np.empty((full_a // 4, pair_block, 4), dtype=np.float32)",
         "    gbuf = np.empty((full_b // 16, pair_block, 16), dtype=np.float32)",
         "    for k in range(k_lo, k_hi):",
@@ -98,28 +126,11 @@ def _weight_grad() -> list[str]:
     lines.append(i + "for j in range(pe - ps):")
     lines.append(i + "    xr = xtile[j]")
     lines.append(i + "    gr = gtile[j]")
-    lines.append(i + "    " + "; ".join(f"g{t} = gr[{t}]" for t in range(TILE)))
-    for r in range(ROWS):
-        lines.append(i + f"    x{r} = xr[{r}]")
-        lines.append(i + "    " + "; ".join(f"c{r}_{t} += x{r} * g{t}" for t in range(TILE)))
+    lines += _accumulate_tile(i + "    ", "{r}")
     for r in range(ROWS):
         lines.append(i + f"grow = gw[k, 4 * at + {r}, 16 * bt:16 * bt + 16]")
         lines.append(i + "; ".join(f"grow[{t}] += c{r}_{t}" for t in range(TILE)))
-    # Input channels past the last 4-tile, and output channels past the last 16-tile: plain loops.
-    lines += [
-        "            if full_a == cin and full_b == cout:",
-        "                continue",
-        "            for a in range(cin):",
-        "                for b in range(cout):",
-        "                    if a < full_a and b < full_b:",
-        "                        continue",
-        "                    acc = zero",
-        "                    for p in range(ps, pe):",
-        "                        acc += x[ins[p], a] * g[outs[p], b]",
-        "                    gw[k, a, b] += acc",
-        "",
-    ]
-    return lines
+    return lines + _WEIGHT_GRAD_TAIL
 
 
 def _weight_grad_direct() -> list[str]:
@@ -131,11 +142,7 @@ def _weight_grad_direct() -> list[str]:
         "    input × 16 output channels sum ``pair_block`` pairs at a time (their rows stay in cache for every",
         "    tile), then are added to ``gw``: each entry sums its pairs in order, whatever the thread split. For thin",
         "    layers (C_in · C_out ≤ 1024): there, copying the rows as ``weight_grad`` does costs more than it saves.\"\"\"",
-        "    cin = x.shape[1]",
-        "    cout = g.shape[1]",
-        "    full_a = cin - cin % 4",
-        "    full_b = cout - cout % 16",
-        "    zero = np.float32(0.0)",
+        *_WEIGHT_GRAD_SHAPES,
         "    for k in range(k_lo, k_hi):",
         "        for ps in range(kseg[k], kseg[k + 1], pair_block):",
         "            pe = min(ps + pair_block, kseg[k + 1])",
@@ -148,28 +155,11 @@ def _weight_grad_direct() -> list[str]:
     lines.append(i + "for p in range(ps, pe):")
     lines.append(i + "    xr = x[ins[p]]")
     lines.append(i + "    gr = gtile[outs[p]]")
-    lines.append(i + "    " + "; ".join(f"g{t} = gr[{t}]" for t in range(TILE)))
-    for r in range(ROWS):
-        lines.append(i + f"    x{r} = xr[a0 + {r}]")
-        lines.append(i + "    " + "; ".join(f"c{r}_{t} += x{r} * g{t}" for t in range(TILE)))
+    lines += _accumulate_tile(i + "    ", "a0 + {r}")
     for r in range(ROWS):
         lines.append(i + f"grow = gw[k, a0 + {r}]")
         lines.append(i + "; ".join(f"grow[b0 + {t}] += c{r}_{t}" for t in range(TILE)))
-    # Input channels past the last 4-tile, and output channels past the last 16-tile: plain loops.
-    lines += [
-        "            if full_a == cin and full_b == cout:",
-        "                continue",
-        "            for a in range(cin):",
-        "                for b in range(cout):",
-        "                    if a < full_a and b < full_b:",
-        "                        continue",
-        "                    acc = zero",
-        "                    for p in range(ps, pe):",
-        "                        acc += x[ins[p], a] * g[outs[p], b]",
-        "                    gw[k, a, b] += acc",
-        "",
-    ]
-    return lines
+    return lines + _WEIGHT_GRAD_TAIL
 
 
 LAYOUT = '''
