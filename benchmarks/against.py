@@ -1,5 +1,5 @@
-"""Time this build against another commit in one run: a git worktree of REV and of the working tree's
-HEAD-or-files side by side, each case in a persistent worker process per build, the builds alternating
+"""Time this build against another commit in one run: this working tree and a temporary git worktree of
+REV side by side, each case in a persistent worker process per build, the builds alternating
 round by round (this machine's speed drifts by ±10 % over tens of seconds, and its neighbours come and
 go: only interleaved rounds give a ratio worth printing).
 
@@ -19,9 +19,11 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+SETTLE_S = 0.3
 REPO = HERE.parent
 
 
@@ -91,6 +93,9 @@ class Builds:
                 order = ["old", "new"] if r % 2 == 0 else ["new", "old"]
                 for case in cases:
                     for name in order:
+                        # the other build's OpenMP threads spin for a while after its run: the thread
+                        # policy of the next run would count them as another process's load
+                        time.sleep(SETTLE_S)
                         times[tuple(case)][name].append(workers[name].run(case))
             return times
         finally:

@@ -69,3 +69,13 @@ def test_step_calibration_reads_the_batches_training_reads(simulated_training_da
     seen, plain = loader.dataset[0].frames[-1].points, raw[0].frames[-1].points
     np.testing.assert_allclose(seen[:, 2], plain[:, 2] + 2.0, atol=1e-5)
     np.testing.assert_array_equal(seen[:, :2], plain[:, :2])
+
+
+def test_against_ratio_is_of_the_best_rounds_with_the_rounds_own_ratios_beside():
+    from against import ratio
+
+    r = ratio({"old": [2.0, 1.0, 4.0], "new": [1.0, 1.0, 2.0]})
+    assert r["ratio_best"] == 1.0                      # best new 1.0 / best old 1.0
+    assert r["ratio_median"] == 0.5                    # rounds: 0.5, 1.0, 0.5
+    assert r["ratio_range"] == [0.5, 1.0]
+    assert (r["old_s"], r["new_s"]) == (2.0, 1.0)      # medians
