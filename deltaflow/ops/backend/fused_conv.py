@@ -14,16 +14,26 @@ At 16–64 channels the torch path is memory-bound (a 233k × 16 GEMM streams 30
 - the same kernel with the tile as a loop or an accumulator array: LLVM unrolls the 16-trip loop before
   vectorising and leaves scalar code (3.3–4 GFLOP/s), or keeps the accumulators in memory (1.2–1.5× the
   torch path at 16–32 channels, slower at 64);
-- numba's own parallel loops (``prange``): its OpenMP layer spins beside torch's pool and did not scale
-  at 16–32 channels; Python threads over block ranges do (the kernel releases the GIL);
+- numba's own parallel loops (``prange``): its OpenMP layer is a second libgomp whose pool spins beside
+  torch's, and it did not scale at 16–32 channels; Python threads over block ranges (the kernel releases
+  the GIL) scale alone but not right after a torch op, whose idle OpenMP threads spin on the other core
+  (16 channels: 5.0 ms on 1 and on 2 threads). Taken: the block ranges on torch's own OpenMP team
+  (cpu_kernels.py: 2.6 ms on 2 threads there), Python threads as the fallback;
 - smaller torch-path groups (128 KB–8 MB of products): within noise;
 - dense im2col per site (one GEMM over 27·C_in): 2.7× the arithmetic here (10.0 of 27 neighbours) and
   2.7× the gathered rows, no faster at 16 channels.
 The weight gradient is a kernel of its own (``weight_grad``): per offset, tiles of 4 × 16 weight entries
 summed over blocks of 256 pairs whose rows stay in cache; the torch path gathers both rows of every pair
-and runs one GEMM per offset, which stays the faster one from C_in · C_out > 64² (training step of the
-leaderboard preset, 2 threads: 1.14× the old step with every weight gradient fused). Each part of a
+and runs one GEMM per offset, which stays the faster one from C_in · C_out > 64² (MKL runs that long-
+inner-dimension GEMM near its roof; the kernel reached 20 GFLOP/s a thread at 64²). Each part of a
 backward (input gradient, weight gradient) takes the path that pays for its shape.
+
+Whole model against the pure-PyTorch build (845fcd8), interleaved in one run of
+``benchmarks/model_speed.py --against 845fcd8`` (new/old time, best rounds; 2 threads / 1 thread):
+leaderboard-preset forward 0.68 / 0.72 (2 frames), 0.59 / 0.65 (5), 0.56 / 0.70 (10), 0.73 / 0.69 (15);
+training step (forward, backward, Adam, 5 frames) cpu-small 0.67 / 0.66, leaderboard 0.73 / 0.80. The
+rest of a step is now mostly MKL GEMMs of the wide layers (the arithmetic: 27.7 GFLOP a leaderboard
+forward against a 65 GFLOP/s dense roof on this host), kernel maps and BatchNorm.
 """
 from __future__ import annotations
 
