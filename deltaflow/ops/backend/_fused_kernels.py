@@ -208,30 +208,25 @@ def weight_grad_direct(x, gt, g, ins, outs, kseg, k_lo, k_hi, pair_block, gw):
 
 
 
-def block_layout(ins, outs, offsets, sizes, kvol, block_rows, counts, ins_sorted, outs_sorted):
-    """Counting sort of pairs given offset by offset (``sizes[j]`` pairs of offset ``offsets[j]``, in
-    order) by (output block, offset), stable: ``counts`` (blocks · K) gets the pairs per (block, offset),
+def block_layout(ins, outs, kseg, block_rows, counts, ins_sorted, outs_sorted):
+    """Counting sort of pairs given offset by offset (offset k's are ``kseg[k] : kseg[k + 1]``) by
+    (output block, offset), stable: ``counts`` (blocks · K) gets the pairs per (block, offset),
     ``ins_sorted`` / ``outs_sorted`` the pairs in that order. O(pairs), one pass to count, one to place."""
-    p = 0
-    for j in range(sizes.shape[0]):
-        k = offsets[j]
-        for q in range(p, p + sizes[j]):
+    kvol = kseg.shape[0] - 1
+    for k in range(kvol):
+        for q in range(kseg[k], kseg[k + 1]):
             counts[(outs[q] // block_rows) * kvol + k] += 1
-        p += sizes[j]
     start = np.empty(counts.shape[0], dtype=np.int64)
     total = 0
     for c in range(counts.shape[0]):
         start[c] = total
         total += counts[c]
-    p = 0
-    for j in range(sizes.shape[0]):
-        k = offsets[j]
-        for q in range(p, p + sizes[j]):
+    for k in range(kvol):
+        for q in range(kseg[k], kseg[k + 1]):
             c = (outs[q] // block_rows) * kvol + k
             ins_sorted[start[c]] = ins[q]
             outs_sorted[start[c]] = outs[q]
             start[c] += 1
-        p += sizes[j]
 
 
 # Task functions: compiled as C callbacks for GOMP_parallel, with carray, as_pointer, omp_thread_num,

@@ -131,8 +131,7 @@ SIGNATURES = {
                    "float32[:, :, ::1])",
     "weight_grad_direct": "void(float32[:, ::1], float32[:, :, ::1], float32[:, ::1], int32[::1], int32[::1], "
                           "int64[::1], int64, int64, int64, float32[:, :, ::1])",
-    "block_layout": "void(int64[::1], int64[::1], int64[::1], int64[::1], int64, int64, int64[::1], int32[::1], "
-                    "int32[::1])",
+    "block_layout": "void(int32[::1], int32[::1], int64[::1], int64, int64[::1], int32[::1], int32[::1])",
 }
 
 
@@ -291,14 +290,23 @@ def parallel_runtime() -> str:
     return f"Python threads (no OpenMP runtime to share: {_omp_failure})"
 
 
-def block_layout(ins: np.ndarray, outs: np.ndarray, offsets: np.ndarray, sizes: np.ndarray, kvol: int,
-                 block_rows: int, nblocks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pairs (given offset-major) sorted by (output block, offset): (ins, outs) as int32 and the counts."""
-    counts = np.zeros(nblocks * kvol, dtype=np.int64)
+def block_layout(ins: np.ndarray, outs: np.ndarray, kseg: np.ndarray, block_rows: int,
+                 nblocks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs given offset by offset (``kseg``) sorted by (output block, offset): (ins, outs) and the
+    pair count of every (block, offset)."""
+    counts = np.zeros(nblocks * (kseg.shape[0] - 1), dtype=np.int64)
     ins_sorted = np.empty(ins.shape[0], dtype=np.int32)
     outs_sorted = np.empty(ins.shape[0], dtype=np.int32)
-    _kernel("block_layout")(ins, outs, offsets, sizes, kvol, block_rows, counts, ins_sorted, outs_sorted)
+    _kernel("block_layout")(ins, outs, kseg, block_rows, counts, ins_sorted, outs_sorted)
     return ins_sorted, outs_sorted, counts
+
+
+def tiles_of_16(a: np.ndarray) -> np.ndarray:
+    """(…, R, C) → (…, C // 16, R, 16), contiguous: the first C − C mod 16 columns as 16-wide tiles, each
+    tile's rows side by side (the layout the kernels' register tiles read)."""
+    full = a.shape[-1] - a.shape[-1] % 16
+    tiled = a[..., :full].reshape(*a.shape[:-1], full // 16, 16)
+    return np.ascontiguousarray(np.moveaxis(tiled, -2, -3))
 
 
 # Work (multiply-adds) below which a call runs on one thread: a thread hand-off costs ~50 µs.
@@ -309,9 +317,7 @@ def run_scatter_conv(x: np.ndarray, w: np.ndarray, ins: np.ndarray, outs: np.nda
                      block_pairs: np.ndarray, out: np.ndarray) -> None:
     """``out[outs[p]] += x[ins[p]] @ w[k]`` over every block, on torch's current thread count."""
     cin, cout = w.shape[1], w.shape[2]
-    full = cout - cout % 16
-    # (K, C_in, C_out) → (K, tiles, C_in, 16): each tile's weights as contiguous rows
-    wt = np.ascontiguousarray(w[:, :, :full].reshape(w.shape[0], cin, full // 16, 16).transpose(0, 2, 1, 3))
+    wt = tiles_of_16(w)   # (K, tiles, C_in, 16): each tile's weights as contiguous rows
     fmas = int(block_pairs.sum()) * cin * cout
     ranges = split_blocks(block_pairs, min(torch.get_num_threads(), max(1, fmas // MIN_FMAS_PER_THREAD)))
     run_ranges("scatter_conv", (x, w, wt, ins, outs, seg), (out,), ranges)
@@ -336,13 +342,10 @@ def run_weight_grad(x: np.ndarray, g: np.ndarray, ins: np.ndarray, outs: np.ndar
     (each offset whole on one thread)."""
     cin, cout = x.shape[1], g.shape[1]
     if cin * cout <= DIRECT_WEIGHT_GRAD_MAX:
-        full = cout - cout % 16
-        gt = np.ascontiguousarray(g[:, :full].reshape(g.shape[0], full // 16, 16).transpose(1, 0, 2))
-        args = (x, gt, g, ins, outs, kseg)
+        name, args = "weight_grad_direct", (x, tiles_of_16(g), g, ins, outs, kseg)
     else:
-        args = (x, g, ins, outs, kseg)
+        name, args = "weight_grad", (x, g, ins, outs, kseg)
     per_offset = np.diff(kseg)
     fmas = int(per_offset.sum()) * cin * cout
     ranges = split_blocks(per_offset, min(torch.get_num_threads(), max(1, fmas // MIN_FMAS_PER_THREAD)))
-    name = "weight_grad_direct" if cin * cout <= DIRECT_WEIGHT_GRAD_MAX else "weight_grad"
     run_ranges(name, args, (WEIGHT_GRAD_PAIR_BLOCK, gw), ranges)

@@ -46,25 +46,15 @@ BLOCK_ROWS = 128   # output rows per block: a block's output rows stay in L1/L2 
 
 
 class BlockLayout:
-    """The pairs of one map (centre offset left out) ordered by (output block, offset): for block b and
-    offset k, ``seg[b·K + k] : seg[b·K + k + 1]`` index ``ins`` / ``outs``."""
+    """The pairs of one map ordered by (output block, offset): for block b and offset k,
+    ``seg[b·K + k] : seg[b·K + k + 1]`` index ``ins`` / ``outs``. Built from the pairs offset by offset
+    (``PairPlan.offset_major``: the centre offset has none, its term is one GEMM)."""
 
-    def __init__(self, in_idx: list[torch.Tensor], out_idx: list[torch.Tensor], n_out: int, centre: int):
-        kvol = len(in_idx)
-        keep = [k for k in range(kvol) if k != centre and in_idx[k].numel()]
+    def __init__(self, ins: np.ndarray, outs: np.ndarray, kseg: np.ndarray, n_out: int):
         nblocks = max(1, -(-n_out // BLOCK_ROWS))
-        if keep:
-            ins = torch.cat([in_idx[k] for k in keep]).numpy()
-            outs = torch.cat([out_idx[k] for k in keep]).numpy()
-            sizes = np.array([in_idx[k].numel() for k in keep], dtype=np.int64)
-            self.ins, self.outs, counts = cpu_kernels.block_layout(
-                ins, outs, np.array(keep, dtype=np.int64), sizes, kvol, BLOCK_ROWS, nblocks)
-        else:
-            self.ins = self.outs = np.empty(0, dtype=np.int32)
-            counts = np.zeros(nblocks * kvol, dtype=np.int64)
+        self.ins, self.outs, counts = cpu_kernels.block_layout(ins, outs, kseg, BLOCK_ROWS, nblocks)
         self.seg = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        self.block_pairs = counts.reshape(nblocks, kvol).sum(axis=1)
-        self.kvol = kvol
+        self.block_pairs = counts.reshape(nblocks, kseg.shape[0] - 1).sum(axis=1)
 
     @property
     def num_pairs(self) -> int:
@@ -84,9 +74,10 @@ def fused_products(feats: torch.Tensor, wk: torch.Tensor, layout: BlockLayout, n
 
 
 class FusedConv(torch.autograd.Function):
-    """The sparse conv of a ``PairPlan`` with the fused kernel forward and for the input gradient (the
-    same kernel over the transposed layout and ``W_kᵀ``); the weight gradient is a GEMM per offset over
-    gathered rows. Only the input and the weights are saved, as on the torch path."""
+    """The sparse conv of a ``PairPlan`` with the fused kernel forward; backward runs the same kernel over
+    the transposed layout and ``W_kᵀ`` for the input gradient and the weight-gradient kernel, each where
+    its shape pays, else the torch path's part (``PairPlan.torch_backward``). Only the input and the
+    weights are saved, as on the torch path."""
 
     @staticmethod
     def forward(ctx, feats, wk, plan):

@@ -122,12 +122,13 @@ class PairPlan:
     def layout(self):
         """Pairs by output block, for the fused kernel's forward."""
         if "forward" not in self._layouts:
-            self._layouts["forward"] = BlockLayout(self.in_idx, self.out_idx, self.n_out, self.centre)
+            ins, outs, kseg = self.offset_major()
+            self._layouts["forward"] = BlockLayout(ins, outs, kseg, self.n_out)
         return self._layouts["forward"]
 
     def offset_major(self):
         """(ins, outs) int32 of the non-centre pairs offset by offset, and ``kseg`` (K + 1): offset k's
-        pairs are ``kseg[k] : kseg[k + 1]`` (the weight gradient of the fused kernel)."""
+        pairs are ``kseg[k] : kseg[k + 1]`` (the fused kernel's weight gradient and its block layouts)."""
         if "offsets" not in self._layouts:
             sizes = [0 if k == self.centre else int(i.numel()) for k, i in enumerate(self.in_idx)]
             keep = [k for k, n in enumerate(sizes) if n]
@@ -141,7 +142,8 @@ class PairPlan:
     def layout_transposed(self):
         """Pairs by input block, for the fused kernel's input gradient."""
         if "transposed" not in self._layouts:
-            self._layouts["transposed"] = BlockLayout(self.out_idx, self.in_idx, self.n_in, self.centre)
+            ins, outs, kseg = self.offset_major()
+            self._layouts["transposed"] = BlockLayout(outs, ins, kseg, self.n_in)
         return self._layouts["transposed"]
 
 
