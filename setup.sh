@@ -13,6 +13,9 @@ python -m pip install -q --upgrade pip
 # On a CUDA machine, install your torch first and then: pip install -e '.[cuda]'
 python -c "import torch" 2>/dev/null || python -m pip install -q torch==2.13.0
 python -m pip install -q -e '.[test]'
+# The ouster extra's SDK pins rosbags==0.9.23 (and flask, click) for tools of its own; its decoder runs
+# with the newest rosbags the tests use, so it is installed without its pins.
+python -c "import ouster.sdk" 2>/dev/null || python -m pip install -q --no-deps 'ouster-sdk==1.0.1'
 # open3d (imported by the official bucketed evaluator used in tests) needs libusb.
 if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0; then
   if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then

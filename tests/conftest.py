@@ -41,6 +41,12 @@ def reference_frame(av2_sample):
 
 
 @pytest.fixture(scope="session")
+def real_recordings() -> Path:
+    """Real Ouster and Velodyne recordings (../shared/data/real; its README says what and whence)."""
+    return _require(SHARED / "data" / "real")
+
+
+@pytest.fixture(scope="session")
 def fixtures_dir() -> Path:
     return _require(FIXTURES)
 

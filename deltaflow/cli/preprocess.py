@@ -1,4 +1,5 @@
-"""``deltaflow preprocess av2 RAW_DIR OUT_DIR``, ``… waymo RAW_DIR OUT_DIR`` and ``… folder DIR OUT``."""
+"""``deltaflow preprocess av2 RAW_DIR OUT_DIR``, ``… waymo RAW_DIR OUT_DIR``, ``… kitti SEQ OUT``, ``… folder DIR OUT``
+and ``… rosbag BAG OUT``."""
 from __future__ import annotations
 
 import argparse
@@ -13,7 +14,12 @@ output file):
   median interval); a step over 1.5 x the nominal period is a gap (dropped sweeps): the log is split
   into segments there and no pair, flow label, ego motion or history window crosses a gap (the last
   sweep before a gap gets no label, like the last sweep of a log). Points with coordinates beyond
-  5 km, or all zero, are an error."""
+  5 km, or all zero, are an error.
+  poses are checked against the scans on up to 3 consecutive pairs spread over the log: the median
+  distance of each (non-ground, 2-50 m) point to its nearest neighbour in the next scan, moved by the
+  poses, by no motion, and by point-to-plane ICP. Poses fitting worse than no motion (by 2 cm / 10 %)
+  or worse than ICP by more than max(3 cm, 50 % of its residual) are an error naming the likely cause
+  (inverted, camera-frame, another frame's or another log's poses); --trust-poses proceeds anyway."""
 
 AV2_EPILOG = CHECKS_HELP + """
   AV2 poses: identical repeated rows of city_SE3_egovehicle.feather are merged; two different rows for
@@ -41,14 +47,77 @@ frame order: numeric order of the file stems when all are integers (000000.bin, 
   scan_10), the order of those numbers; else the order of the names. Two files with one number are an
   error. Numbered frames are checked for gaps (see checks).
 
-poses (DIR/poses.txt or DIR/poses.npy, or --poses FILE), world_SE3_ego per frame, each rigid:
+poses (DIR/poses.txt or DIR/poses.npy, or --poses FILE), one rigid world_SE3_frame per frame: the pose
+  of the frame the POINTS are in (the LiDAR's, or the vehicle's when the points are in its frame), not
+  of a camera or an IMU. KITTI's poses.txt holds the left camera's poses: use `deltaflow preprocess
+  kitti` for KITTI sequences (it converts them with calib.txt's Tr).
   .npy   shape (F, 4, 4), (F, 3, 4) or (F, 12), in frame order
-  text   one line per frame in frame order: 12 numbers (3x4 row-major, KITTI poses.txt) or 16 (4x4),
-         separated by spaces or commas; or the frame stem then 12 or 16 numbers (lines matched by stem;
-         a stem repeated with the same pose is merged, with another pose an error). Lines starting
-         with # are comments.
+  text   one line per frame in frame order: 12 numbers (3x4 row-major) or 16 (4x4), separated by
+         spaces or commas; or the frame stem then 12 or 16 numbers (lines matched by stem; a stem
+         repeated with the same pose is merged, with another pose an error). Lines starting with #
+         are comments.
   none   --odometry kiss-icp estimates them from the scans (LiDAR odometry; the first scan is the world
          frame; the file's pose_source attribute says so)."""
+
+KITTI_DESCRIPTION = """\
+KITTI odometry / SemanticKITTI sequences -> one HDF5 log per sequence (points, ground, Velodyne poses, ego
+motion; with SemanticKITTI labels also static ground-truth flow and the moving mask).
+
+SEQ: one sequence folder (dataset/sequences/00) or a folder of them (dataset/sequences: each becomes
+  OUT/<seq>.h5; finished files written with the same options are skipped, so a rerun resumes).
+  velodyne/NNNNNN.bin  float32 x, y, z, reflectance (required)
+  calib.txt            its Tr line (Velodyne -> cam0) turns KITTI's camera poses into the Velodyne's:
+                       inv(Tr) . P . Tr (required with poses; a sequence without it is an error)
+  poses.txt            world_SE3_cam0 per scan (SemanticKITTI), or dataset/poses/<SEQ>.txt (KITTI
+                       odometry), or --poses FILE; sequences 11-21 have none: --odometry kiss-icp
+  times.txt            scan times in seconds (gaps split the log; else 10 Hz from the numbers)
+  labels/NNNNNN.label  optional SemanticKITTI labels: moving classes 252-259 -> moving_mask (flow not
+                       valid), every other labelled point static with flow = ego-motion flow (valid),
+                       unlabeled/outlier not valid; classes -> AV2 categories (cars, people, cyclists…)
+frames: group key = scan number; ground by linefit (else RANSAC). `deltaflow eval` on these logs adds
+  the static EPE and the moving-object IoU (LiDAR-MOS: moving vs non-moving points, a point predicted
+  moving when its flow minus the ego flow is >= 0.05 m per frame = 0.5 m/s at 10 Hz).
+
+examples:
+  deltaflow preprocess kitti dataset/sequences/08 out/08.h5
+  deltaflow preprocess kitti dataset/sequences out/kitti --no-progress
+  deltaflow preprocess kitti dataset/sequences/11 out/ --odometry kiss-icp"""
+
+RECORDING_POSES = """\
+poses: exactly one of --poses FILE (one world_SE3_sensor per scan at its reference time, the middle
+  of the scan; text of 12 or 16 numbers per line, or .npy, as `preprocess folder` reads them) or
+  --odometry kiss-icp (KISS-ICP fed the per-point times, with its own deskewing).
+deskew (default; --no-deskew to keep the points as measured): each point moved to the scan's
+  reference time under the constant velocity of the poses; lidar_dt keeps each point's time offset.
+  The summary says the largest motion within one scan that deskewing took out."""
+
+OUSTER_DESCRIPTION = """\
+An Ouster recording -> one HDF5 log, decoded by Ouster's SDK (pip install 'deltaflow[ouster]').
+
+RECORDING: a .pcap of the sensor's UDP packets with its metadata .json (--meta; found beside the pcap
+  when it is the only .json there or shares the pcap's name), or an .osf (metadata inside).
+points: XYZLut without extrinsics (sensor frame), returns with range 0 dropped; each point timed by
+  its column; one frame per scan, keyed by its reference time in ns (middle of its valid columns).
+""" + RECORDING_POSES + """
+
+examples:
+  deltaflow preprocess ouster drive.pcap out/drive.h5 --meta drive.json --odometry kiss-icp
+  deltaflow preprocess ouster drive.osf out/ --poses drive_poses.txt"""
+
+VELODYNE_DESCRIPTION = """\
+A Velodyne recording -> one HDF5 log, decoded by velodyne-decoder (pip install 'deltaflow[velodyne]').
+
+RECORDING: a .pcap of the sensor's data packets, or a ROS 1 / ROS 2 bag of raw velodyne_msgs/VelodyneScan
+  messages (no ROS install; --topic when it has several). --model names the sensor: VLP-16,
+  Puck-Hi-Res, Puck-Lite, VLP-32A/B/C, HDL-32E, HDL-64E (an HDL-64E's S2/S3 and calibration are read
+  from its pcap), VLS-128, Alpha-Prime; --calibration a velodyne_driver YAML instead of the bundled one.
+points: sensor frame, both returns of dual-return sensors kept; each point timed by its firing; a
+  scan's reference time is the middle of its points' times, on the packets' host clock.
+""" + RECORDING_POSES + """
+
+examples:
+  deltaflow preprocess velodyne run.pcap out/run.h5 --model VLP-16 --odometry kiss-icp
+  deltaflow preprocess velodyne run_bag/ out/ --model VLP-32C --topic /velodyne_packets --poses poses.txt"""
 
 ROSBAG_DESCRIPTION = """\
 A ROS 1 or ROS 2 bag -> one HDF5 log (rosbags: no ROS install; pip install rosbags).
@@ -83,6 +152,10 @@ errors: a truncated record, a bad CRC, a missing field (e.g. no range_image_flow
 example:
   deltaflow preprocess waymo waymo/validation out/waymo_val --workers 4"""
 
+TRUST_POSES_HELP = ("write the log even when the poses do not fit the scans (the poses check: median nearest-point "
+                    "residual of a few consecutive scan pairs with the poses vs no motion vs ICP; its figures are "
+                    "printed and stored in the file's pose_check attribute)")
+
 SELF_SUPERVISED_HELP = ("also compute the self-supervision labels (DUFOMap dynamic/static + HDBSCAN clusters) "
                         "for SeFlow/TeFlow training, as `deltaflow label` does with its default settings")
 
@@ -103,7 +176,8 @@ examples:
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("preprocess", help="raw data → one HDF5 file per log")
-    sub = p.add_subparsers(dest="source", metavar="SOURCE", help="what the raw data is: av2, waymo, nuscenes, folder or rosbag")
+    sub = p.add_subparsers(dest="source", metavar="SOURCE",
+                           help="what the raw data is: av2, waymo, nuscenes, kitti, folder, rosbag, ouster or velodyne")
 
     a = sub.add_parser("av2", help="Argoverse 2 sensor logs (a folder of log folders, e.g. .../sensor/val)",
                        description="Raw Argoverse 2 sensor logs -> one HDF5 file per log with ground, GT flow "
@@ -127,6 +201,7 @@ def register(subparsers) -> None:
     a.add_argument("--compression", choices=["gzip", "lzf"], default=None,
                    help="HDF5 compression of the larger arrays (default: none, fastest to read)")
     a.add_argument("--overwrite", action="store_true", help="rewrite logs that are already complete")
+    a.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
     a.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
     a.add_argument("--no-progress", action="store_true", help="no progress bars")
     a.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -153,10 +228,56 @@ def register(subparsers) -> None:
     f.add_argument("--bin-layout", default=None, metavar="COLUMNS[:DTYPE]", help=BIN_LAYOUT_HELP)
     f.add_argument("--bin-columns", type=int, default=None, metavar="N",
                    help="shorthand for a layout of N float32 columns, x, y, z first (--bin-columns 4 = KITTI)")
+    f.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
     f.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
     f.add_argument("--no-progress", action="store_true", help="no progress bar")
     f.add_argument("--debug", action="store_true", help="show tracebacks")
     f.set_defaults(func=_run_folder)
+
+    k = sub.add_parser("kitti", help="KITTI odometry / SemanticKITTI sequences (velodyne/, calib.txt, poses, labels/)",
+                       description=KITTI_DESCRIPTION, epilog=CHECKS_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    k.add_argument("seq", type=Path, help="a sequence folder (with velodyne/) or a folder of sequences")
+    k.add_argument("out", type=Path, help="output .h5 file (one sequence) or folder (<folder>/<seq>.h5)")
+    k.add_argument("--poses", type=Path, default=None, metavar="FILE",
+                   help="cam0 poses file in KITTI's format (default SEQ/poses.txt or dataset/poses/SEQ.txt)")
+    k.add_argument("--odometry", choices=["kiss-icp"], default=None,
+                   help="estimate Velodyne poses from the scans with KISS-ICP instead (pip install kiss-icp)")
+    k.add_argument("--odometry-max-range", type=float, default=100.0, metavar="M",
+                   help="KISS-ICP's maximum range in metres (default 100)")
+    k.add_argument("--ground", choices=GROUND_METHODS, default="auto",
+                   help="ground points: linefit, a RANSAC plane per scan, or none; auto (default) = linefit when "
+                        "installed, else ransac")
+    k.add_argument("--ground-threshold", type=float, default=0.3,
+                   help="metres above the ground plane still counted as ground (default 0.3)")
+    k.add_argument("--no-labels", action="store_true", help="ignore labels/ (points, ground and poses only)")
+    k.add_argument("--overwrite", action="store_true", help="rewrite sequences that are already complete")
+    k.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
+    k.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
+    k.add_argument("--no-progress", action="store_true", help="no progress bar")
+    k.add_argument("--debug", action="store_true", help="show tracebacks")
+    k.set_defaults(func=_run_kitti)
+
+    o = sub.add_parser("ouster", help="an Ouster recording (.pcap + metadata .json, or .osf), via ouster-sdk",
+                       description=OUSTER_DESCRIPTION, epilog=CHECKS_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    o.add_argument("recording", type=Path, help="the .pcap or .osf file")
+    o.add_argument("out", type=Path, help="output .h5 file (a folder → <folder>/<recording name>.h5)")
+    o.add_argument("--meta", type=Path, default=None, metavar="JSON", help="the sensor metadata of a .pcap")
+    o.add_argument("--sensor", type=int, default=0, help="which sensor of a multi-sensor recording (default 0)")
+    _add_recording_options(o)
+    o.set_defaults(func=_run_ouster)
+
+    v = sub.add_parser("velodyne", help="a Velodyne recording (.pcap, or a bag of VelodyneScan packets), via "
+                                        "velodyne-decoder",
+                       description=VELODYNE_DESCRIPTION, epilog=CHECKS_HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    v.add_argument("recording", type=Path, help="the .pcap file, or the ROS 1 .bag / ROS 2 bag folder")
+    v.add_argument("out", type=Path, help="output .h5 file (a folder → <folder>/<recording name>.h5)")
+    v.add_argument("--model", default=None, help="the sensor: VLP-16, VLP-32C, HDL-32E, HDL-64E, VLS-128, …")
+    v.add_argument("--topic", default=None, help="the velodyne_msgs/VelodyneScan topic of a bag (when it has several)")
+    v.add_argument("--calibration", type=Path, default=None, metavar="YAML",
+                   help="velodyne_driver calibration file (default: the model's bundled calibration)")
+    _add_recording_options(v)
+    v.set_defaults(func=_run_velodyne)
 
     b = sub.add_parser("rosbag", help="a ROS 1 or ROS 2 bag (sensor_msgs/PointCloud2 scans), read without ROS",
                        description=ROSBAG_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -175,6 +296,7 @@ def register(subparsers) -> None:
                         "installed, else ransac")
     b.add_argument("--ground-threshold", type=float, default=0.3,
                    help="metres above the ground plane still counted as ground (default 0.3)")
+    b.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
     b.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
     b.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -197,6 +319,7 @@ def register(subparsers) -> None:
                         "the reference's ego flow + velocity / 10")
     w.add_argument("--compression", choices=["gzip", "lzf"], default=None, help="HDF5 compression (default none)")
     w.add_argument("--overwrite", action="store_true", help="rewrite segments that are already complete")
+    w.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
     w.add_argument("--no-progress", action="store_true", help="no progress bars")
     w.add_argument("--debug", action="store_true", help="show tracebacks")
     w.set_defaults(func=_run_waymo)
@@ -220,7 +343,7 @@ def _run_av2(args: argparse.Namespace) -> int:
     summary = preprocess_av2(
         args.raw_dir, args.out_dir, workers=args.workers, shard=parse_shard(args.shard), options=options,
         eval_masks_dir=args.eval_masks, frame_rate_hz=args.frame_rate, overwrite=args.overwrite,
-        progress=not args.no_progress, compression=args.compression,
+        progress=not args.no_progress, compression=args.compression, trust_poses=args.trust_poses,
     )
     print(summary)
     if summary.ok and args.self_supervised:
@@ -236,7 +359,7 @@ def _run_waymo(args: argparse.Namespace) -> int:
                            flow_from=args.flow_from)
     summary = preprocess_waymo(args.raw_dir, args.out_dir, workers=args.workers, options=options,
                                maps_dir=args.maps, overwrite=args.overwrite, progress=not args.no_progress,
-                               compression=args.compression)
+                               compression=args.compression, trust_poses=args.trust_poses)
     print(summary)
     if summary.ground:
         print(f"ground: {summary.ground}")
@@ -252,9 +375,82 @@ def _run_folder(args: argparse.Namespace) -> int:
     out = args.out / f"{args.dir.resolve().name}.h5" if args.out.is_dir() else args.out
     s = preprocess_folder(args.dir, out, args.poses, args.frame_rate, args.ground, args.ground_threshold,
                           DEFAULT_BIN_LAYOUT if layout is None else layout, progress=not args.no_progress,
-                          odometry=args.odometry, odometry_max_range_m=args.odometry_max_range)
+                          odometry=args.odometry, odometry_max_range_m=args.odometry_max_range,
+                          trust_poses=args.trust_poses)
     _print_log_summary(s, "frames", s["frames"])
     return _self_supervise(out, args) if args.self_supervised else 0
+
+
+def _add_recording_options(p) -> None:
+    p.add_argument("--poses", type=Path, default=None, metavar="FILE", help="one pose per scan (see above)")
+    p.add_argument("--odometry", choices=["kiss-icp"], default=None,
+                   help="poses from KISS-ICP over the scans, deskewed with the point times (pip install kiss-icp)")
+    p.add_argument("--odometry-max-range", type=float, default=100.0, metavar="M",
+                   help="KISS-ICP's maximum range in metres (default 100)")
+    p.add_argument("--no-deskew", action="store_true", help="keep the points as measured (no motion compensation)")
+    p.add_argument("--ground", choices=GROUND_METHODS, default="auto",
+                   help="ground points: linefit, a RANSAC plane per scan, or none; auto (default) = linefit when "
+                        "installed, else ransac")
+    p.add_argument("--ground-threshold", type=float, default=0.3,
+                   help="metres above the ground plane still counted as ground (default 0.3)")
+    p.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
+    p.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def _recording_out(args) -> Path:
+    return args.out / f"{args.recording.resolve().stem}.h5" if args.out.is_dir() else args.out
+
+
+def _finish_recording(s: dict, out: Path, args) -> int:
+    skew = (f", deskewed (at most {s['max_skew_m']:.3f} m of motion within a scan)" if s["deskew"]
+            else ", not deskewed")
+    print(f"poses: {s['pose_source']}{skew}; {s['frames_per_s']:.1f} scans/s")
+    _print_log_summary(s, "frames", s["scans"])
+    return _self_supervise(out, args) if args.self_supervised else 0
+
+
+def _run_ouster(args: argparse.Namespace) -> int:
+    from deltaflow.data.ouster import preprocess_ouster
+
+    out = _recording_out(args)
+    s = preprocess_ouster(args.recording, out, args.meta, args.poses, args.odometry, args.odometry_max_range,
+                          deskew=not args.no_deskew, ground=args.ground, ground_threshold_m=args.ground_threshold,
+                          sensor=args.sensor, trust_poses=args.trust_poses, progress=not args.no_progress)
+    return _finish_recording(s, out, args)
+
+
+def _run_velodyne(args: argparse.Namespace) -> int:
+    from deltaflow.data.velodyne import preprocess_velodyne
+
+    out = _recording_out(args)
+    s = preprocess_velodyne(args.recording, out, args.model, args.topic, args.calibration, args.poses, args.odometry,
+                            args.odometry_max_range, deskew=not args.no_deskew, ground=args.ground,
+                            ground_threshold_m=args.ground_threshold, trust_poses=args.trust_poses,
+                            progress=not args.no_progress)
+    return _finish_recording(s, out, args)
+
+
+def _run_kitti(args: argparse.Namespace) -> int:
+    from deltaflow.data.kitti import describe, preprocess_kitti
+
+    results = preprocess_kitti(args.seq, args.out, args.poses, args.ground, args.ground_threshold, args.odometry,
+                               args.odometry_max_range, labels=not args.no_labels, trust_poses=args.trust_poses,
+                               overwrite=args.overwrite, progress=not args.no_progress)
+    for r in results:
+        if r.get("odometry"):
+            from deltaflow.data.odometry import describe_summary
+
+            print(describe_summary(r["odometry"]))
+        print(describe(r))
+    failed = [r for r in results if "error" in r]
+    if failed:
+        print(f"{len(failed)} of {len(results)} sequence(s) failed")
+        return 1
+    if args.self_supervised:
+        return _self_supervise([Path(r["out"]) for r in results], args)
+    return 0
 
 
 def _run_rosbag(args: argparse.Namespace) -> int:
@@ -272,7 +468,8 @@ def _run_rosbag(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.bag}: give --lidar-topic (--list-topics shows the PointCloud2 topics)")
     out = args.out / f"{args.bag.resolve().stem}.h5" if args.out.is_dir() else args.out
     s = preprocess_rosbag(args.bag, out, args.lidar_topic, args.pose_topic, args.tf, args.odometry,
-                          args.odometry_max_range, args.ground, args.ground_threshold, progress=not args.no_progress)
+                          args.odometry_max_range, args.ground, args.ground_threshold, progress=not args.no_progress,
+                          trust_poses=args.trust_poses)
     for note in s["notes"]:
         print(f"note: {note}")
     _print_log_summary(s, "scans", s["scans"])
@@ -297,3 +494,5 @@ def _print_log_summary(s: dict, unit: str, count: int) -> None:
     nan = f", {s['nan_points_dropped']:,} NaN/Inf points dropped" if s["nan_points_dropped"] else ""
     print(f"{unit}: {count}, points: {s['points']:,}{gaps}{nan}, ground: {s['ground']}, "
           f"time: {s['seconds']:.1f} s → {s['out']}")
+    if "pose_check" in s and unit != "scans":   # a bag's check is among its notes
+        print(s["pose_check"])

@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from deltaflow.cli.preprocess import TRUST_POSES_HELP
+
 NUSCENES_DESCRIPTION = """\
 A nuScenes dataroot (JSON tables + LIDAR_TOP .pcd.bin) -> OUT/<split>/<scene>.h5 per scene of the
 official train/val split (nuscenes-devkit's lists; no scene in both), read without the devkit
@@ -43,6 +45,7 @@ def register_nuscenes(sub) -> None:
                    help="points in boxes with at most this many lidar points are not valid (default 5)")
     n.add_argument("--keep-ego-returns", action="store_true", help="keep returns off the ego's own roof")
     n.add_argument("--overwrite", action="store_true", help="rewrite scenes that are already complete")
+    n.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
     n.add_argument("--no-progress", action="store_true", help="no progress bars")
     n.add_argument("--debug", action="store_true", help="show tracebacks")
     n.set_defaults(func=_run_nuscenes)
@@ -55,7 +58,7 @@ def _run_nuscenes(args: argparse.Namespace) -> int:
     options = NuScenesGTOptions(ground=args.ground, ground_threshold_m=args.ground_threshold,
                                 box_scale_lw=args.box_scale, min_box_points=args.min_box_points,
                                 remove_ego_returns=not args.keep_ego_returns)
-    summary = preprocess_nuscenes(args.dataroot, args.out_dir, args.version, split=args.split, workers=args.workers,
+    summary = preprocess_nuscenes(args.dataroot, args.out_dir, args.version, split=args.split, workers=args.workers, trust_poses=args.trust_poses,
                                   options=options, overwrite=args.overwrite, progress=not args.no_progress)
     print(summary)
     return 0 if summary.ok else 1

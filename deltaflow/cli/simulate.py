@@ -1,11 +1,11 @@
-"""``deltaflow simulate OUT_DIR --logs K --frames F --seed S [--preset NAME] [--format av2|waymo|waymo-v2|nuscenes]``: synthetic logs."""
+"""``deltaflow simulate OUT_DIR --logs K --frames F --seed S [--preset NAME] [--format av2|waymo|waymo-v2|nuscenes|kitti]``: synthetic logs."""
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-FORMATS = ["av2", "waymo", "waymo-v2", "nuscenes"]
-DEFAULT_PRESET = {"av2": "av2", "waymo": "waymo", "waymo-v2": "waymo", "nuscenes": "av2"}
+FORMATS = ["av2", "waymo", "waymo-v2", "nuscenes", "kitti"]
+DEFAULT_PRESET = {"av2": "av2", "waymo": "waymo", "waymo-v2": "waymo", "nuscenes": "av2", "kitti": "hdl64"}
 
 
 def register(subparsers) -> None:
@@ -18,7 +18,9 @@ def register(subparsers) -> None:
                     "cuboids, map). OUT_DIR is what `deltaflow preprocess av2` takes. Sweeps are 100 ms apart. "
                     "--format waymo writes Waymo Open v1.4 scene-flow TFRecords instead (`deltaflow preprocess waymo`); "
                     "--format nuscenes a nuScenes dataroot (JSON tables, samples/ and sweeps/ LIDAR_TOP .pcd.bin at "
-                    "20 Hz, keyframes with boxes at 2 Hz; `deltaflow preprocess nuscenes`).")
+                    "20 Hz, keyframes with boxes at 2 Hz; `deltaflow preprocess nuscenes`); --format kitti SemanticKITTI "
+                    "sequences (OUT_DIR/00, 01, …: velodyne/, labels/, cam0 poses.txt, calib.txt, times.txt; "
+                    "`deltaflow preprocess kitti`).")
     p.add_argument("out_dir", type=Path, help="folder to write the raw logs to (one AV2-layout folder per log)")
     p.add_argument("--logs", type=int, default=2, help="number of logs (default 2)")
     p.add_argument("--frames", type=int, default=150, help="sweeps per log (default 150 = 15 s; nuscenes: 7.5 s at 20 Hz)")
@@ -28,12 +30,14 @@ def register(subparsers) -> None:
                         "(segment-<id>_with_camera_labels.tfrecord, TOP LiDAR range images, flow labels, boxes); "
                         "waymo-v2: the same in the v2 Parquet layout (<tag>/<id>.parquet, flow in lidar_flow/); "
                         "nuscenes: a nuScenes dataroot, --logs scenes of --frames sweeps at 20 Hz each (every 10th a "
-                        "keyframe), the preset's street seen by an HDL-32E-like LIDAR_TOP")
+                        "keyframe), the preset's street seen by an HDL-32E-like LIDAR_TOP; kitti: SemanticKITTI "
+                        "sequences in KITTI's conventions (camera-frame poses, Tr in calib.txt, moving classes "
+                        "252-259), the hdl64 preset by default")
     p.add_argument("--version", default="v1.0-mini", choices=["v1.0-mini", "v1.0-trainval"],
                    help="--format nuscenes: the table version to write; scenes take its official scene names, "
                         "train and val alternately (default v1.0-mini)")
     p.add_argument("--preset", default=None, choices=list_presets(),
-                   help="LiDAR rig and scene (default: av2; waymo for --format waymo)")
+                   help="LiDAR rig and scene (default: av2; waymo for --format waymo, hdl64 for --format kitti)")
     p.add_argument("--motion-distortion", action="store_true",
                    help="rolling shutter: per-point firing times in offset_ns, moving agents rendered at them")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and CI)")
@@ -51,6 +55,8 @@ def run(args: argparse.Namespace) -> int:
         return _run_waymo(args)
     if args.format == "nuscenes":
         return _run_nuscenes(args)
+    if args.format == "kitti":
+        return _run_kitti(args)
     dirs = simulate_dataset(args.out_dir, args.logs, args.frames, seed=args.seed, preset=args.preset,
                             motion_distortion=True if args.motion_distortion else None,
                             progress=not args.no_progress)
@@ -93,4 +99,19 @@ def _run_nuscenes(args: argparse.Namespace) -> int:
     for log in logs:
         print(f"  {log.log_id}")
     print(f"next: deltaflow preprocess nuscenes {root} <H5_DIR> --version {args.version}")
+    return 0
+
+
+def _run_kitti(args: argparse.Namespace) -> int:
+    from deltaflow.sim.kitti_writer import simulate_kitti
+
+    if args.motion_distortion:
+        raise ValueError("--format kitti: --motion-distortion is not supported (KITTI scans are deskewed, without "
+                         "per-point times)")
+    seqs = simulate_kitti(args.out_dir, args.logs, args.frames, seed=args.seed, preset=args.preset,
+                          progress=not args.no_progress)
+    print(f"wrote {len(seqs)} SemanticKITTI sequence(s) × {args.frames} scans (preset {args.preset}) to {args.out_dir}:")
+    for d in seqs:
+        print(f"  {d}")
+    print(f"next: deltaflow preprocess kitti {args.out_dir} <H5_DIR>")
     return 0

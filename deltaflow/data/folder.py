@@ -24,10 +24,13 @@ Folder layout::
   file whose size fits the layout but whose records do not (5 float32 columns read as 4 when the point
   count is a multiple of 4: every column then holds the same mix of values) is refused too. Not
   recognised: a declared record that is a whole multiple of the file's (4 columns declared as 8).
-* Poses: ``.npy`` of shape (F, 4, 4), (F, 3, 4) or (F, 12); or text, one line per frame in frame
-  order with 12 (3×4, KITTI) or 16 (4×4) row-major numbers, optionally preceded by the frame stem
-  (then lines are matched by stem; identical repeated lines are merged, different ones are an error).
-  Lines starting with # are comments. Each must be rigid.
+* Poses: world_SE3_frame of the frame the points are in (the LiDAR's or the ego vehicle's), ``.npy``
+  of shape (F, 4, 4), (F, 3, 4) or (F, 12); or text, one line per frame in frame order with 12 (3×4)
+  or 16 (4×4) row-major numbers, optionally preceded by the frame stem (then lines are matched by
+  stem; identical repeated lines are merged, different ones are an error). Lines starting with # are
+  comments. Each must be rigid. KITTI's poses.txt are the left camera's, not the LiDAR's: use
+  :mod:`deltaflow.data.kitti`. The poses are checked against the scans
+  (:mod:`deltaflow.data.pose_check`): poses that do not fit are an error unless ``trust_poses``.
 * Ground: linefit when installed, else a RANSAC plane per frame, or none (:mod:`deltaflow.data.ground_fit`);
   the method used is recorded in the file's ``gt_options``.
 * Errors are :class:`FolderDataError` (a ValueError), one line naming the file and the frame; a
@@ -48,6 +51,7 @@ from deltaflow.data import schema
 from deltaflow.data.checks import MAX_ABS_COORD_M, SweepTiming, check_coordinates, sweep_timing
 from deltaflow.data.ground_fit import describe_ground, ground_mask, resolve_ground_method
 from deltaflow.data.odometry import odometry_poses, trajectory_summary
+from deltaflow.data.pose_check import pair_positions, verify_poses
 from deltaflow.data.h5io import LogWriter, segment_starts_attr
 from deltaflow.geometry import check_rigid, relative_pose
 
@@ -57,8 +61,6 @@ POINT_SUFFIXES = (".npy", ".bin", ".ply", ".pcd")
 MAX_NAN_SHARE = 0.9  # organised clouds have many no-return (NaN) points, but not nearly all of them
 
 
-# Where the poses came from: "poses file" or the odometry that estimated them.
-ATTR_POSE_SOURCE = "pose_source"
 
 
 class FolderDataError(ValueError):
@@ -139,6 +141,14 @@ def read_points(path: str | Path, bin_layout: BinLayout | str | int = DEFAULT_BI
 
 def load_points(path: str | Path, bin_layout: BinLayout | str | int = DEFAULT_BIN_LAYOUT) -> tuple[np.ndarray, int]:
     """(finite x, y, z as float32, number of rows dropped for NaN/Inf), after the checks of the module doc."""
+    xyz, finite = load_points_and_rows(path, bin_layout)
+    return xyz, int(len(finite) - len(xyz))
+
+
+def load_points_and_rows(path: str | Path, bin_layout: BinLayout | str | int = DEFAULT_BIN_LAYOUT
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """(finite x, y, z as float32, (rows,) bool: which rows of the file were kept), after the checks of the
+    module doc: per-point labels stored beside the file (SemanticKITTI) are cut with the same rows."""
     path = Path(path)
     layout = BinLayout.coerce(bin_layout)
     suffix = path.suffix.lower()
@@ -173,7 +183,7 @@ def load_points(path: str | Path, bin_layout: BinLayout | str | int = DEFAULT_BI
     check_coordinates(xyz, str(path), hint, FolderDataError)
     if suffix == ".bin":
         _check_bin_records(path, layout)
-    return xyz, dropped
+    return xyz, finite
 
 
 def _read_npy(path: Path) -> np.ndarray:
@@ -441,7 +451,7 @@ def read_poses(path: Path, files: list[Path]) -> np.ndarray:
     if rows.ndim != 2 or rows.shape[1] not in (12, 16):
         raise FolderDataError(f"{path}: poses must be (F, 12), (F, 3, 4) or (F, 4, 4), got {rows.shape}")
     if len(rows) != n:
-        raise FolderDataError(f"{path}: {len(rows)} poses for {n} point files")
+        raise FolderDataError(f"{path}: {len(rows)} poses for {n} frames (one pose per point file or scan)")
     poses = np.tile(np.eye(4), (n, 1, 1))
     poses[:, : rows.shape[1] // 4] = rows.reshape(n, -1, 4)
     for i, T in enumerate(poses):
@@ -472,11 +482,13 @@ def find_poses(folder: Path, poses_path: str | Path | None) -> Path:
 def preprocess_folder(folder: str | Path, out_path: str | Path, poses_path: str | Path | None = None,
                       frame_rate_hz: float = 10.0, ground: str = "auto", ground_threshold_m: float = 0.3,
                       bin_layout: BinLayout | str | int = DEFAULT_BIN_LAYOUT, progress: bool = True,
-                      seed: int = 0, odometry: str | None = None, odometry_max_range_m: float = 100.0) -> dict:
+                      seed: int = 0, odometry: str | None = None, odometry_max_range_m: float = 100.0,
+                      trust_poses: bool = False) -> dict:
     """Write ``out_path`` (one HDF5 log, deltaflow layout without flow labels); returns a summary dict
-    (frames, points, segments, NaN/Inf points dropped, seconds, out; with ``odometry="kiss-icp"`` the poses
-    come from LiDAR odometry and ``odometry`` holds its trajectory summary). Bad input raises
-    FolderDataError and leaves no file at ``out_path`` (see the module doc)."""
+    (frames, points, segments, NaN/Inf points dropped, seconds, out, pose_check; with ``odometry="kiss-icp"``
+    the poses come from LiDAR odometry and ``odometry`` holds its trajectory summary). Bad input raises
+    FolderDataError and leaves no file at ``out_path`` (see the module doc); so do poses that do not fit
+    the scans (:mod:`deltaflow.data.pose_check`) unless ``trust_poses``."""
     folder, out_path = Path(folder), Path(out_path)
     if odometry not in (None, "kiss-icp"):
         raise ValueError(f"odometry must be 'kiss-icp' or none, got {odometry!r}")
@@ -492,7 +504,7 @@ def preprocess_folder(folder: str | Path, out_path: str | Path, poses_path: str 
     layout = BinLayout.coerce(bin_layout)
     try:
         return _write_folder_log(folder, out_path, poses_path, frame_rate_hz, ground, ground_threshold_m, layout,
-                                 progress, seed, odometry, odometry_max_range_m)
+                                 progress, seed, odometry, odometry_max_range_m, trust_poses)
     except Exception:
         if out_path.is_file():  # an earlier result: no longer what this folder gives
             out_path.unlink()
@@ -501,7 +513,8 @@ def preprocess_folder(folder: str | Path, out_path: str | Path, poses_path: str 
 
 def _write_folder_log(folder: Path, out_path: Path, poses_path, frame_rate_hz: float, ground: str,
                       ground_threshold_m: float, layout: BinLayout, progress: bool, seed: int,
-                      odometry: str | None = None, odometry_max_range_m: float = 100.0) -> dict:
+                      odometry: str | None = None, odometry_max_range_m: float = 100.0,
+                      trust_poses: bool = False) -> dict:
     t0 = time.perf_counter()
     frames = list_frames(folder)
     files, keys = frames.files, frames.keys
@@ -518,13 +531,16 @@ def _write_folder_log(folder: Path, out_path: Path, poses_path, frame_rate_hz: f
         poses = odometry_poses(scans, odometry_max_range_m, str(folder))
         trajectory = trajectory_summary(poses)
         pose_source = f"kiss-icp (max range {odometry_max_range_m:g} m)"
+    check = verify_poses(lambda i: load_points(files[i], layout)[0], poses,
+                         pair_positions(len(files), timing.has_successor), names=[p.name for p in files],
+                         where=str(folder), trust=trust_poses, error=FolderDataError)
     attrs = {
         schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION, schema.ATTR_FRAME: "ego", schema.ATTR_UNITS: "m",
         schema.ATTR_FRAME_RATE: float(frame_rate_hz), schema.ATTR_SOURCE: f"folder:{folder.name}",
         schema.ATTR_GT_OPTIONS: f'{{"ground": "{ground}", "ground_threshold_m": {ground_threshold_m}}}',
         schema.ATTR_SOURCE_NUM_SWEEPS: len(files),
         schema.ATTR_SEGMENT_STARTS: segment_starts_attr([keys[i] for i in timing.starts]),
-        ATTR_POSE_SOURCE: pose_source,
+        schema.ATTR_POSE_SOURCE: pose_source, schema.ATTR_POSE_CHECK: check.summary(),
     }
     points_total = dropped_total = frames_with_nan = fallbacks = 0
     with LogWriter(out_path, attrs) as w:
@@ -544,4 +560,5 @@ def _write_folder_log(folder: Path, out_path: Path, poses_path, frame_rate_hz: f
                        frames_with_nan, len(files))
     return {"frames": len(files), "points": points_total, "segments": timing.num_segments,
             "nan_points_dropped": dropped_total, "seconds": time.perf_counter() - t0, "out": str(out_path),
-            "odometry": trajectory, "ground": describe_ground(ground, fallbacks, len(files))}
+            "odometry": trajectory, "ground": describe_ground(ground, fallbacks, len(files)),
+            "pose_check": check.summary()}

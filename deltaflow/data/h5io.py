@@ -82,6 +82,12 @@ class LogWriter:
             kw = {"compression": self.compression} if (self.compression and arr.ndim and arr.size > 1024) else {}
             group.create_dataset(name, data=arr, **kw)
 
+    def attrs_update(self, attrs: Mapping[str, Any]) -> None:
+        """Set file attributes known only once the frames are written (e.g. a check run on them)."""
+        assert self._h5 is not None, "use LogWriter as a context manager"
+        for k, v in attrs.items():
+            self._h5.attrs[k] = v
+
     def __exit__(self, exc_type, exc, tb) -> None:
         assert self._h5 is not None
         try:

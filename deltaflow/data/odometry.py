@@ -2,9 +2,10 @@
 folder reader (``deltaflow preprocess folder --odometry kiss-icp``) and ``deltaflow.FlowStream``.
 
 The first scan's frame is the world frame. KISS-ICP's own defaults are kept except the range (and its
-voxel size, which it derives from the range: range / 100) and deskewing, which needs per-point times
-these scans do not carry. The summary says how far the sensor went and flags steps that look like lost
-registrations (no ground truth is known here, so it cannot say the drift itself).
+voxel size, which it derives from the range: range / 100) and deskewing, which needs per-point times:
+off for scans without them, on for sensor recordings that have them (``deltaflow preprocess ouster``).
+The summary says how far the sensor went and flags steps that look like lost registrations (no ground
+truth is known here, so it cannot say the drift itself).
 """
 from __future__ import annotations
 
@@ -15,8 +16,9 @@ import numpy as np
 SUSPICIOUS_STEP = 3.0   # a step this many times the median step (and over 0.5 m) is flagged
 
 
-def kiss_icp(max_range_m: float = 100.0, where: str = "odometry"):
-    """A fresh KissICP registration, or a ValueError saying how to install it."""
+def kiss_icp(max_range_m: float = 100.0, where: str = "odometry", deskew: bool = False):
+    """A fresh KissICP registration, or a ValueError saying how to install it. ``deskew``: its own
+    constant-velocity deskewing, for scans registered with per-point times."""
     try:
         from kiss_icp.config import load_config
         from kiss_icp.kiss_icp import KissICP
@@ -26,14 +28,21 @@ def kiss_icp(max_range_m: float = 100.0, where: str = "odometry"):
     config = load_config(None)            # KISS-ICP's defaults, but for the range and without deskew
     config.data.max_range = float(max_range_m)
     config.mapping.voxel_size = float(max_range_m) / 100.0   # its own rule for the voxel size
-    config.data.deskew = False            # scans without per-point times
+    config.data.deskew = bool(deskew)     # only scans with per-point times can be deskewed
     return KissICP(config)
 
 
-def register(odometry, points: np.ndarray) -> np.ndarray:
-    """Register one scan ((N, 3), its own frame); its pose (4, 4) world_SE3_scan."""
+def register(odometry, points: np.ndarray, times_s: np.ndarray | None = None) -> np.ndarray:
+    """Register one scan ((N, 3), its own frame; ``times_s`` (N,) the points' times, for a deskewing
+    KissICP); its pose (4, 4) world_SE3_scan."""
     finite = np.isfinite(points).all(axis=1)
-    odometry.register_frame(np.asarray(points[finite], dtype=np.float64), np.zeros(0))
+    if times_s is None:
+        stamps = np.zeros(0)
+    else:   # KISS-ICP deskews on times normalised to the scan, to its middle (0.5)
+        t = np.asarray(times_s, dtype=np.float64)[finite]
+        span = float(np.ptp(t)) if len(t) else 0.0
+        stamps = (t - t.min()) / span if span > 0 else np.full(len(t), 0.5)
+    odometry.register_frame(np.asarray(points[finite], dtype=np.float64), stamps)
     return np.asarray(odometry.last_pose, dtype=np.float64).copy()
 
 

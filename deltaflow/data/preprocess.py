@@ -125,14 +125,14 @@ def _remove_stale_temps(out_path: Path) -> None:
 
 
 def _run_log(log_dir: str, out_path: str, options_json: str, eval_masks_dir: str | None, frame_rate_hz: float,
-             compression: str | None):
+             compression: str | None, trust_poses: bool = False):
     """(log_id, frames, points, segments, error or None); never raises for a bad log."""
     log_id = Path(log_dir).name
     _remove_stale_temps(Path(out_path))
     try:
         result = convert_log(
             log_dir, out_path, GTOptions.model_validate_json(options_json), eval_masks_dir, frame_rate_hz,
-            on_frame=frame_callback(), compression=compression,
+            on_frame=frame_callback(), compression=compression, trust_poses=trust_poses,
         )
         return log_id, result.frames, result.points, result.segments, None
     except Exception as err:  # reported per log; the run goes on
@@ -151,11 +151,13 @@ def preprocess_av2(
     progress: bool = True,
     compression: str | None = None,
     write_index: bool = True,
+    trust_poses: bool = False,
 ) -> PreprocessSummary:
     """Preprocess a folder of AV2 log folders into ``out_dir/<log_id>.h5``; returns a summary.
 
     ``options.allow_missing_annotations`` turns a missing annotations.feather into "no objects"
-    (all points static, valid); by default such a log fails with an error naming the file.
+    (all points static, valid); by default such a log fails with an error naming the file. Poses that do
+    not fit the sweeps fail their log (:mod:`deltaflow.data.pose_check`) unless ``trust_poses``.
     """
     t_start = time.perf_counter()
     options = options or GTOptions()
@@ -180,7 +182,8 @@ def preprocess_av2(
         else:
             todo.append((str(log_dir), str(out_path)))
     total_frames = sum(len(list((Path(d) / "sensors" / "lidar").glob("*.feather"))) for d, _ in todo)
-    args = (options.model_dump_json(), None if eval_masks_dir is None else str(eval_masks_dir), frame_rate_hz, compression)
+    args = (options.model_dump_json(), None if eval_masks_dir is None else str(eval_masks_dir), frame_rate_hz, compression,
+            trust_poses)
 
     log_bar = tqdm(total=len(todo), desc="logs", unit="log", disable=not progress, position=0)
     frame_bar = tqdm(total=total_frames, desc="frames", unit="frame", disable=not progress, position=1)

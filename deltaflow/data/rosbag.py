@@ -29,6 +29,7 @@ from deltaflow.data import schema
 from deltaflow.data.checks import check_coordinates, sweep_timing
 from deltaflow.data.ground_fit import describe_ground, ground_mask, resolve_ground_method
 from deltaflow.data.h5io import LogWriter, segment_starts_attr
+from deltaflow.data.pose_check import pair_positions, verify_poses
 from deltaflow.geometry import quat_to_rotation, relative_pose, se3_from_rt
 
 logger = logging.getLogger(__name__)
@@ -165,6 +166,16 @@ class BagScans:
                     xyz = xyz @ self.extrinsic[:3, :3].T + self.extrinsic[:3, 3]
                 yield stamp, xyz, dropped
 
+    def some(self, positions) -> dict[int, np.ndarray]:
+        """Base-frame xyz of the scans at ``positions`` (bag order), in one pass: the poses check's few."""
+        wanted, out = set(positions), {}
+        for i, (_, xyz, _) in enumerate(self):
+            if i in wanted:
+                out[i] = xyz
+                if len(out) == len(wanted):
+                    break
+        return out
+
 
 def read_bag(bag: str | Path, lidar_topic: str, pose_topic: str | None = None, tf_edge: str | None = None,
              base_frame: str | None = None) -> BagScans:
@@ -229,8 +240,10 @@ def read_bag(bag: str | Path, lidar_topic: str, pose_topic: str | None = None, t
 def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, pose_topic: str | None = None,
                       tf_edge: str | None = None, odometry: str | None = None, odometry_max_range_m: float = 100.0,
                       ground: str = "auto", ground_threshold_m: float = 0.3, progress: bool = True,
-                      seed: int = 0) -> dict:
-    """Write one HDF5 log of the bag's scans; returns a summary. Exactly one pose source is needed."""
+                      seed: int = 0, trust_poses: bool = False) -> dict:
+    """Write one HDF5 log of the bag's scans; returns a summary. Exactly one pose source is needed. Poses
+    that do not fit the scans (a wrong extrinsic, the odometry of another frame: :mod:`deltaflow.data.pose_check`)
+    are an error unless ``trust_poses``."""
     bag, out_path = Path(bag), Path(out_path)
     sources = [s for s in (pose_topic, tf_edge, odometry) if s is not None]
     if len(sources) != 1:
@@ -254,6 +267,11 @@ def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, p
             notes.append(f"poses from KISS-ICP (max range {odometry_max_range_m:g} m)")
         else:
             poses = np.stack([scans.track.at(s, f"{bag} {lidar_topic} scan {s}") for s in stamps])
+        pairs = pair_positions(len(stamps), timing.has_successor)
+        some = scans.some([*pairs, *(i + 1 for i in pairs)])
+        check = verify_poses(some.__getitem__, poses, pairs, names=[str(s) for s in stamps],
+                             where=f"{bag} {lidar_topic}", trust=trust_poses, error=BagDataError)
+        notes.append(check.summary())
         attrs = {
             schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION, schema.ATTR_FRAME: "ego", schema.ATTR_UNITS: "m",
             schema.ATTR_FRAME_RATE: float(1e9 / timing.nominal_interval) if timing.nominal_interval else 10.0,
@@ -261,7 +279,7 @@ def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, p
             schema.ATTR_GT_OPTIONS: f'{{"ground": "{ground}", "ground_threshold_m": {ground_threshold_m}}}',
             schema.ATTR_SOURCE_NUM_SWEEPS: len(stamps),
             schema.ATTR_SEGMENT_STARTS: segment_starts_attr([stamps[i] for i in timing.starts]),
-            "pose_source": notes[-1],
+            schema.ATTR_POSE_SOURCE: notes[-2], schema.ATTR_POSE_CHECK: check.summary(),
         }
         points = dropped = fallbacks = 0
         with LogWriter(out_path, attrs) as w:
@@ -282,4 +300,5 @@ def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, p
     if dropped:
         logger.warning("%s: dropped %d NaN/Inf points of %s", bag, dropped, lidar_topic)
     return {"scans": len(stamps), "points": points, "segments": timing.num_segments, "nan_points_dropped": dropped,
-            "notes": notes, "odometry": trajectory, "ground": describe_ground(ground, fallbacks, len(stamps)), "seconds": time.perf_counter() - t0, "out": str(out_path)}
+            "notes": notes, "odometry": trajectory, "ground": describe_ground(ground, fallbacks, len(stamps)), "seconds": time.perf_counter() - t0, "out": str(out_path),
+            "pose_check": check.summary()}

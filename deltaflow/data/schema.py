@@ -18,6 +18,10 @@ EGO_MOTION = "ego_motion"                # (4, 4) float64 ego1_SE3_ego0 = inv(po
 LIDAR_ID = "lidar_id"                    # (N,) uint8
 LIDAR_DT = "lidar_dt"                    # (N,) float32 seconds (offset_ns / 1e9)
 EVAL_MASK = "eval_mask"                  # (N,) bool, val/test
+# Real-scan labels without flow for moving points (SemanticKITTI): True = a moving object (its flow is
+# unknown, so not valid); static labelled points are valid with flow = ego-motion flow. Scored by the
+# moving-object IoU (LiDAR-MOS convention) and the static EPE of `deltaflow eval`.
+MOVING_MASK = "moving_mask"              # (N,) bool
 
 # File attributes written by deltaflow (absent in reference files).
 ATTR_SCHEMA_VERSION = "deltaflow_schema_version"
@@ -30,6 +34,8 @@ ATTR_COMPLETE = "complete"               # True only once every group is written
 ATTR_SOURCE_NUM_SWEEPS = "source_num_sweeps"          # sweeps in the raw log (resume check)
 ATTR_MEASURED_INTERVAL_S = "measured_frame_interval_s"  # median sweep spacing of the raw log
 ATTR_HAS_EVAL_MASK = "has_eval_mask"                  # official eval masks were given to preprocessing
+ATTR_POSE_SOURCE = "pose_source"       # where the poses came from: a file, a topic, an odometry
+ATTR_POSE_CHECK = "pose_check"         # what the poses check measured (deltaflow/data/pose_check.py)
 # Group names (str array) of the first frame of each segment, oldest first; a gap in the sweeps starts
 # a new segment, and no pair, flow label or history window crosses from one segment into the next.
 ATTR_SEGMENT_STARTS = "segment_starts"

@@ -36,6 +36,7 @@ from deltaflow.data.h5io import open_log
 from deltaflow.data.index import FrameIndex, build_index
 from deltaflow.data.prediction_file import KIND, is_prediction_file, read_prediction
 from deltaflow.metrics.evaluator import SceneFlowEvaluator
+from deltaflow.metrics.moving import MovingAccumulator
 from deltaflow.metrics.runner import MASK_MODES, expected_submission_rows, iter_frames, select_entries
 
 log = logging.getLogger(__name__)
@@ -207,7 +208,7 @@ def _score(ev: SceneFlowEvaluator, frames, finished: list[str], state_path: Path
     try:
         for k, f in enumerate(frames):
             ev.add_frame(f.points, f.pred_flow_total, f.gt_flow, f.ego_motion, f.category, f.is_valid, f.mask,
-                         frame_id=f.frame_id)
+                         gt_moving=f.moving, frame_id=f.frame_id)
             mask_kinds.add(f.mask_kind)
             finished.append(f.frame_id)
             if state_path is not None and (k + 1) % SAVE_EVERY == 0:
@@ -261,7 +262,8 @@ def _mask_mode(data, logs: FrameIndex, entries: list[tuple[int, int]], mask: str
 
 def _save_state(path: Path, evaluator: SceneFlowEvaluator, done: list[str], settings: dict) -> None:
     write_bytes(path, pickle.dumps({"settings": settings, "done": list(done), "threeway": evaluator.threeway,
-                                    "bucketed": evaluator.bucketed, "num_frames": evaluator.num_frames}))
+                                    "bucketed": evaluator.bucketed, "moving": evaluator.moving,
+                                    "num_frames": evaluator.num_frames}))
 
 
 def _load_state(path: Path, evaluator: SceneFlowEvaluator, settings: dict) -> set[str]:
@@ -271,6 +273,7 @@ def _load_state(path: Path, evaluator: SceneFlowEvaluator, settings: dict) -> se
             state = pickle.load(fh)
         saved, done = state["settings"], set(state["done"])
         threeway, bucketed, num_frames = state["threeway"], state["bucketed"], int(state["num_frames"])
+        moving = state.get("moving") or MovingAccumulator()   # states of runs before the moving figures
     except (OSError, EOFError, pickle.UnpicklingError, KeyError, TypeError, AttributeError, ValueError) as err:
         raise ValueError(f"{path}: unreadable evaluation state ({type(err).__name__}: {err}); "
                          f"delete it or pass --restart") from None
@@ -278,7 +281,7 @@ def _load_state(path: Path, evaluator: SceneFlowEvaluator, settings: dict) -> se
         diff = {k: (saved.get(k), v) for k, v in settings.items() if saved.get(k) != v}
         raise ValueError(f"{path}: saved evaluation state has other settings {json.dumps(diff, default=str)}; "
                          f"delete it or pass the same options")
-    evaluator.threeway, evaluator.bucketed, evaluator.num_frames = threeway, bucketed, num_frames
+    evaluator.threeway, evaluator.bucketed, evaluator.moving, evaluator.num_frames = threeway, bucketed, moving, num_frames
     return done
 
 

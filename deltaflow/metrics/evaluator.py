@@ -14,6 +14,9 @@ Which points each metric scores (matching the official tools, see threeway.py an
 - three-way: ``mask ∧ is_valid``, all distances; "Close" (L∞ ≤ 35 m, sweep t frame) is only a breakdown.
 - bucketed: ``mask ∧ is_valid ∧ category in a meta-class ∧ L∞ of the xy of the point in the ego
   frame of sweep t+1 < 35 m``.
+- moving (only for frames given ``gt_moving``, real scans whose moving points have no flow label):
+  moving-object IoU over ``mask ∧ (is_valid ∨ gt_moving)`` and static EPE over ``mask ∧ is_valid ∧
+  ¬gt_moving`` (moving.py).
 """
 from __future__ import annotations
 
@@ -24,6 +27,7 @@ import numpy as np
 from deltaflow.categories import NUM_CATEGORIES, meta_class_lookup
 from deltaflow.geometry import check_rigid
 from deltaflow.metrics.bucketed import DISTANCE_THRESHOLD_M, BucketedAccumulator
+from deltaflow.metrics.moving import MovingAccumulator
 from deltaflow.metrics.threeway import CLOSE_DISTANCE_M, DYNAMIC_THRESHOLD_M, ThreeWayAccumulator
 
 FlowConvention = Literal["with_ego", "ego_removed"]
@@ -61,14 +65,17 @@ class SceneFlowEvaluator:
         self.threeway_float16 = bool(threeway_float16)
         self.threeway = ThreeWayAccumulator()
         self.bucketed = BucketedAccumulator()
+        self.moving = MovingAccumulator()
         self._meta = meta_class_lookup(ungrouped=None)   # ungrouped categories → -1, dropped
         self.num_frames = 0
 
     def add_frame(self, points, pred_flow, gt_flow, ego_motion, category, is_valid, mask=None, *,
-                  pred_dynamic=None, gt_dynamic=None, frame_id: str | None = None) -> None:
+                  pred_dynamic=None, gt_dynamic=None, gt_moving=None, frame_id: str | None = None) -> None:
         """Score one frame. ``pred_dynamic``/``gt_dynamic`` (N,) override the dynamic labels the
         three-way figures use (default: ‖flow − ego flow‖ ≥ 0.05 m, as av2 labels them);
-        ``frame_id`` names the frame in error messages (default "frame <index>")."""
+        ``gt_moving`` (N,) bool: moving points without a flow label (SemanticKITTI), scored by the
+        moving-object IoU and static EPE; ``frame_id`` names the frame in error messages (default
+        "frame <index>")."""
         name = frame_id if frame_id is not None else f"frame {self.num_frames}"
         points = _array(points, "points", name)
         n = _check_points(points, name)
@@ -78,6 +85,8 @@ class SceneFlowEvaluator:
         is_valid = _per_point(is_valid, "is_valid", n, name, boolean=True)
         mask = np.ones(n, dtype=bool) if mask is None else _per_point(mask, "mask", n, name, boolean=True)
         T = check_rigid(_array(ego_motion, "ego_motion", name), f"{name}: ego_motion")
+        if gt_moving is not None:
+            gt_moving = _per_point(gt_moving, "gt_moving", n, name, boolean=True)
         if not np.issubdtype(category.dtype, np.integer):
             raise ValueError(f"{name}: category must hold integer AV2 indices, got dtype {category.dtype}")
         if n and (category.min() < 0 or category.max() >= NUM_CATEGORIES):
@@ -139,7 +148,17 @@ class SceneFlowEvaluator:
                 pred_b -= ego
                 gt_b -= ego
             self.bucketed.add(pred_b, gt_b, meta[keep], background_static=self.protocol == "reference")
+        if gt_moving is not None:
+            self._add_moving(points, pred, gt, T, mask, is_valid, gt_moving)
         self.num_frames += 1
+
+    def _add_moving(self, points, pred, gt, T, mask, is_valid, gt_moving) -> None:
+        labelled = np.flatnonzero(mask & (is_valid | gt_moving))
+        static = np.flatnonzero(mask & is_valid & ~gt_moving)
+        residual = _gather(pred, labelled)
+        if self.flow_convention == "with_ego":
+            residual -= _apply(T[:3, :3] - np.eye(3), T[:3, 3], _gather(points, labelled))
+        self.moving.add(_norm(residual), gt_moving[labelled], _norm(_gather(pred, static) - _gather(gt, static)))
 
     def add_batch(self, prediction, batch) -> None:
         """Score a ``FlowPrediction`` against a ``SceneFlowBatch`` (its labels and eval mask), per sample."""
@@ -166,6 +185,7 @@ class SceneFlowEvaluator:
             raise ValueError("cannot merge evaluators with different settings")
         self.threeway.merge(other.threeway)
         self.bucketed.merge(other.bucketed)
+        self.moving.merge(other.moving)
         self.num_frames += other.num_frames
         return self
 
@@ -183,6 +203,8 @@ class SceneFlowEvaluator:
             res.update(threeway=self.threeway.summary(self.protocol), av2=self.threeway.av2_results())
         if "bucketed" in self.metrics:
             res.update(bucketed=self.bucketed.summary(), bucketed_table=self.bucketed.table())
+        if self.moving.frames:
+            res.update(moving=self.moving.summary())
         return res
 
 

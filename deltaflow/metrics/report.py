@@ -45,10 +45,22 @@ def format_tables(res: dict, per_bucket: bool = True, frame_rate_hz: float = 10.
     out.append("\nThree-way EPE (AV2 2023; m)")
     out.append(_table(["Three-way", "FD", "FS", "BS", "Dynamic IoU"],
                       [[_fmt(tw["mean"]), _fmt(tw["FD"]), _fmt(tw["FS"]), _fmt(tw["BS"]), _fmt(tw["IoU"])]]))
+    if res.get("moving"):
+        out.append("\n" + format_moving(res["moving"], frame_rate_hz))
     if per_bucket:
         out.append(f"\nPer speed bucket (m/s at {frame_rate_hz:g} Hz): normalized EPE (count)")
         out.append(format_bucket_table(res["bucketed_table"], frame_rate_hz))
     return "\n".join(out)
+
+
+def format_moving(m: dict, frame_rate_hz: float = 10.0) -> str:
+    """The moving-object IoU (LiDAR-MOS convention) and static EPE of real scans (moving.py)."""
+    return "\n".join([
+        f"Moving objects (real-scan labels: moving vs non-moving points; predicted moving when flow minus ego "
+        f"flow >= {m['threshold_m']:g} m per frame = {m['threshold_m'] * frame_rate_hz:g} m/s)",
+        _table(["Moving IoU", "Precision", "Recall", "Static EPE (m)", "moving pts", "static pts"],
+               [[_fmt(m["IoU"]), _fmt(m["precision"]), _fmt(m["recall"]), _fmt(m["static_EPE"]),
+                 str(m["moving_points"]), str(m["static_points"])]])])
 
 
 def format_bucket_table(table: dict, frame_rate_hz: float = 10.0) -> str:
@@ -90,6 +102,9 @@ def csv_rows(res: dict) -> list[dict]:
     for kind in ("dynamic", "static"):
         for cls, v in res["bucketed"][kind].items():
             rows.append(dict(metric=f"bucketed_{kind}", cls=cls, bucket_low="", bucket_high="", value=v, count=""))
+    for k in ("IoU", "precision", "recall", "static_EPE"):
+        if res.get("moving"):
+            rows.append(dict(metric="moving", cls=k, bucket_low="", bucket_high="", value=res["moving"][k], count=""))
     t = res["bucketed_table"]
     for i, cls in enumerate(t["classes"]):
         for j in range(len(t["bucket_edges"]) - 1):

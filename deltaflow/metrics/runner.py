@@ -45,6 +45,7 @@ class EvalFrame:
     gt_flow: np.ndarray | None
     is_valid: np.ndarray | None
     category: np.ndarray | None
+    moving: np.ndarray | None = None   # schema.MOVING_MASK of real scans (SemanticKITTI)
 
     @property
     def frame_id(self) -> str:
@@ -137,6 +138,8 @@ def iter_frames(index: FrameIndex, entries: list[tuple[int, int]], predictions: 
                 gt_flow=r.read(ts, schema.FLOW) if has_labels else None,
                 is_valid=r.read(ts, schema.FLOW_IS_VALID).astype(bool) if has_labels else None,
                 category=r.read(ts, schema.FLOW_CATEGORY) if has_labels else None,
+                moving=r.read(ts, schema.MOVING_MASK).astype(bool) if has_labels and r.has(ts, schema.MOVING_MASK)
+                else None,
             )
     finally:
         for old in readers.values():

@@ -14,10 +14,20 @@ LIDAR_TOPIC = "/points"
 ODOM_TOPIC = "/odom"
 
 
+def bag_writer(path: str | Path):
+    """rosbags' ROS 2 writer (format version 9). rosbags < 0.10 — what ouster-sdk pins beside our rosbag
+    extra — has no ``version`` argument and writes its one format."""
+    from rosbags.rosbag2 import Writer
+
+    try:
+        return Writer(Path(path), version=9)
+    except TypeError:
+        return Writer(Path(path))
+
+
 def write_log_as_bag(log_path: str | Path, bag_path: str | Path, odometry: bool = True) -> int:
     """Write the sweeps of an HDF5 log (points in the base frame, poses base → world) to a ROS 2 bag
     folder; returns the number of scans."""
-    from rosbags.rosbag2 import Writer
     from rosbags.typesys import Stores, get_typestore
     from scipy.spatial.transform import Rotation
 
@@ -33,7 +43,7 @@ def write_log_as_bag(log_path: str | Path, bag_path: str | Path, odometry: bool 
     fields = [T["sensor_msgs/msg/PointField"](name=n, offset=4 * i, datatype=7, count=1)
               for i, n in enumerate(("x", "y", "z", "intensity"))]
     n_scans = 0
-    with open_log(log_path) as log, Writer(Path(bag_path), version=9) as w:
+    with open_log(log_path) as log, bag_writer(bag_path) as w:
         c_pts = w.add_connection(LIDAR_TOPIC, "sensor_msgs/msg/PointCloud2", typestore=ts)
         c_odo = w.add_connection(ODOM_TOPIC, "nav_msgs/msg/Odometry", typestore=ts) if odometry else None
         for stamp in log.timestamps:

@@ -27,10 +27,13 @@ def base_pose(i: int) -> np.ndarray:
 
 
 def write_bag(path, scans: int = 5, float64: bool = False, extra_field: bool = True, nan_rows: int = 0,
-              odometry: bool = True, tf: bool = True, tf_static: bool = True, drop: tuple = (), seed: int = 0):
-    """Returns (world points, base poses by stamp)."""
-    from rosbags.rosbag2 import Writer
+              odometry: bool = True, tf: bool = True, tf_static: bool = True, drop: tuple = (), seed: int = 0,
+              mount: np.ndarray = MOUNT, static_mount: np.ndarray | None = None):
+    """Returns (world points, base poses by stamp). ``mount``: the LiDAR's true lidar → base transform;
+    ``static_mount``: what /tf_static says it is (default: the truth)."""
     from rosbags.typesys import Stores, get_typestore
+
+    from deltaflow.sim.rosbag_writer import bag_writer
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     T = ts.types
@@ -47,14 +50,15 @@ def write_bag(path, scans: int = 5, float64: bool = False, extra_field: bool = T
                                                rotation=T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w))
 
     poses = {}
-    with Writer(path, version=9) as w:
+    with bag_writer(path) as w:
         c_pts = w.add_connection("/points", T["sensor_msgs/msg/PointCloud2"].__msgtype__, typestore=ts)
         c_odo = w.add_connection("/odom", T["nav_msgs/msg/Odometry"].__msgtype__, typestore=ts) if odometry else None
         c_tf = w.add_connection("/tf", T["tf2_msgs/msg/TFMessage"].__msgtype__, typestore=ts) if tf else None
         c_st = w.add_connection("/tf_static", T["tf2_msgs/msg/TFMessage"].__msgtype__, typestore=ts) if tf_static else None
         if tf_static:
             st = T["geometry_msgs/msg/TransformStamped"](header=header(T0, "base_link"), child_frame_id="lidar",
-                                                         transform=transform(MOUNT))
+                                                         transform=transform(mount if static_mount is None
+                                                                             else static_mount))
             w.write(c_st, T0, ts.serialize_cdr(T["tf2_msgs/msg/TFMessage"](transforms=[st]), "tf2_msgs/msg/TFMessage"))
         for i in range(scans + 1):   # odometry/tf one step beyond the last scan: every scan is interpolated
             stamp = T0 + i * STEP_NS
@@ -80,7 +84,7 @@ def write_bag(path, scans: int = 5, float64: bool = False, extra_field: bool = T
                 continue
             # the scan: world points in the lidar frame, taken half-way between two odometry stamps
             stamp_scan = stamp + STEP_NS // 2
-            pose_scan = base_pose(i + 0.5) @ MOUNT
+            pose_scan = base_pose(i + 0.5) @ mount
             local = (world - pose_scan[:3, 3]) @ pose_scan[:3, :3]
             local = local + rng.normal(0, 0.003, local.shape)
             dt = np.float64 if float64 else np.float32

@@ -210,7 +210,8 @@ def test_missing_frame_numbers_split_the_log(tmp_path, capsys, caplog):
         T = np.eye(4)
         T[0, 3] = float(i)
         poses.append(" ".join(map(str, T[:3].ravel())))
-    src = _folder(tmp_path, {n: pts + i for i, n in enumerate(names)}, "\n".join(poses) + "\n")
+    # the sensor moves 1 m along x per frame: the points, in its frame, move back as much
+    src = _folder(tmp_path, {n: pts - np.float32([i, 0, 0, 0]) for i, n in enumerate(names)}, "\n".join(poses) + "\n")
     assert main(["preprocess", "folder", str(src), str(tmp_path), "--ground", "none", "--no-progress"]) == 0
     assert "frames: 5, points: 5,000, 2 segments (split at gaps)" in capsys.readouterr().out
     assert "scans: gap of 2 between sweeps 000002.bin and 000004.bin (nominal 1: about 1 missing)" in caplog.text
@@ -240,7 +241,8 @@ def test_duplicated_and_too_close_frame_numbers(tmp_path):
 def test_numbered_names_are_ordered_by_number(tmp_path):
     pts = scan(n_rings=4)[:, :3]
     src = _folder(tmp_path, {f"scan_{i}.npy": pts + i for i in (8, 9, 10, 11)})
-    preprocess_folder(src, tmp_path / "o.h5", ground="none", progress=False)
+    # a test of the order only: the scans move under constant poses
+    preprocess_folder(src, tmp_path / "o.h5", ground="none", progress=False, trust_poses=True)
     with open_log(tmp_path / "o.h5") as r:  # scan_10 after scan_9, not after scan_1…
         assert [float(r.read(k, schema.LIDAR)[0, 0] - pts[0, 0]) for k in r.timestamps] == [8, 9, 10, 11]
 
@@ -250,7 +252,7 @@ def test_pose_lines_matched_by_stem(tmp_path):
     T = np.eye(4)
     T[1, 3] = 2.5
     line = {0: f"0 {EYE}", 1: "1 " + " ".join(map(str, T[:3].ravel()))}
-    src = _folder(tmp_path, {"0.npy": pts, "1.npy": pts}, f"{line[1]}\n{line[0]}\n{line[1]}\n")
+    src = _folder(tmp_path, {"0.npy": pts, "1.npy": pts - [0, 2.5, 0]}, f"{line[1]}\n{line[0]}\n{line[1]}\n")
     preprocess_folder(src, tmp_path / "o.h5", ground="none", progress=False)  # a repeated identical line merges
     with open_log(tmp_path / "o.h5") as r:
         np.testing.assert_array_equal(r.read(1, schema.POSE), T)

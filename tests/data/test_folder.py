@@ -55,7 +55,7 @@ def test_poses_file_formats(tmp_path):
     np.save(tmp_path / "bad.npy", np.stack([np.eye(4), bad]))
     with pytest.raises(ValueError, match="2.npy.*not a rigid transform"):
         read_poses(tmp_path / "bad.npy", files)
-    with pytest.raises(FolderDataError, match="1 poses for 2 point files"):
+    with pytest.raises(FolderDataError, match=r"1 poses for 2 frames \(one pose per point file or scan\)"):
         np.save(tmp_path / "one.npy", np.eye(4)[None])
         read_poses(tmp_path / "one.npy", files)
 
@@ -86,9 +86,10 @@ def test_ransac_ground_on_a_sloped_scene():
 
 def test_preprocess_folder_end_to_end(tmp_path):
     rng = np.random.default_rng(1)
+    world, _ = _scene(rng, n_ground=1500)
     poses = []
-    for i in range(3):
-        pts, _ = _scene(rng, n_ground=1500)
+    for i in range(3):   # one static scene seen from a sensor moving 1.2 m along x per frame
+        pts = (world - [1.2 * i, 0.0, 0.0]).astype(world.dtype)
         np.save(tmp_path / f"{(i + 1) * 100}.npy", pts)  # stems 100, 200, 300: numeric order
         T = np.eye(4)
         T[0, 3] = 1.2 * i

@@ -145,3 +145,24 @@ def test_a_preprocessed_log_written_as_a_bag_reads_back_the_same(simulated_train
         for t in a.timestamps:
             assert np.array_equal(a.read(t, schema.LIDAR), b.read(t, schema.LIDAR))
             assert np.allclose(a.read(t, schema.POSE), b.read(t, schema.POSE), atol=1e-9)
+
+
+def test_a_wrong_extrinsic_fails_the_poses_check(tmp_path, capsys):
+    """The LiDAR is mounted turned 90° about z, but /tf_static says it looks forward: its points reach the
+    base frame turned, and the odometry's motion no longer fits them."""
+    from deltaflow.geometry import se3_from_rt
+    from deltaflow.sim.scene import rotation_z
+
+    bag = tmp_path / "run"
+    write_bag(bag, scans=4, mount=se3_from_rt(rotation_z(np.pi / 2), MOUNT[:3, 3]), static_mount=MOUNT)
+    argv = ["preprocess", "rosbag", str(bag), str(tmp_path / "x.h5"), "--lidar-topic", "/points",
+            "--pose-topic", "/odom", "--ground", "none", "--no-progress"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "the poses do not fit the scans" in err
+    assert "in another frame" in err and "extrinsic" in err, err
+    assert not (tmp_path / "x.h5").exists()
+    assert main(argv + ["--trust-poses"]) == 0
+    assert "poses check: FAILED (trusted)" in capsys.readouterr().out
+    with h5py.File(tmp_path / "x.h5") as h5:
+        assert h5.attrs["pose_check"].startswith("poses check: FAILED (trusted)")

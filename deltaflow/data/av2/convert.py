@@ -19,6 +19,7 @@ from deltaflow.data.av2.flow import GTOptions, compute_flow_labels
 from deltaflow.data.av2.log import AV2Log, AV2LogError
 from deltaflow.data.av2.official_f32 import city_SE3_ego_f32, ego1_SE3_ego0_f32, transform_points_f32
 from deltaflow.data.h5io import LogWriter, segment_starts_attr
+from deltaflow.data.pose_check import pair_positions, verify_poses
 from deltaflow.geometry import relative_pose, transform_points
 
 logger = logging.getLogger(__name__)
@@ -80,8 +81,10 @@ def convert_log(
     frame_rate_hz: float = NOMINAL_FRAME_RATE_HZ,
     on_frame: Callable[[], None] | None = None,
     compression: str | None = None,
+    trust_poses: bool = False,
 ) -> ConvertResult:
-    """Write ``out_path`` for one log. Raises AV2LogError (nothing written)."""
+    """Write ``out_path`` for one log. Raises AV2LogError (nothing written), also for poses that do not fit
+    the sweeps (:mod:`deltaflow.data.pose_check`) unless ``trust_poses``."""
     options = options or GTOptions()
     log = AV2Log(log_dir, allow_missing_annotations=options.allow_missing_annotations)
     stamps = log.lidar_timestamps
@@ -94,6 +97,9 @@ def convert_log(
     # Validate every input before writing anything.
     timing = log.timing
     log.check_poses()
+    pairs = pair_positions(len(stamps), timing.has_successor)
+    verify_poses(lambda i: log.read_sweep(stamps[i]).points_ego, np.stack([log.city_SE3_ego(t) for t in stamps]),
+                 pairs, names=stamps, where=f"log {log.log_id}", trust=trust_poses, error=AV2LogError)
     ground_map = log.ground_map()
     tracks = {u: i + 1 for i, u in enumerate(log.track_uuids)}
 

@@ -25,6 +25,7 @@ from deltaflow.data.ground_fit import ground_mask, resolve_ground_method
 from deltaflow.data.h5io import LogWriter, segment_starts_attr
 from deltaflow.data.nuscenes.flow import NuScenesGTOptions, compute_flow_labels, ego_return_mask
 from deltaflow.data.nuscenes.tables import Box, NuScenesError, Sweep, read_pcd_bin, sensor_to_ego
+from deltaflow.data.pose_check import pair_positions, verify_poses
 from deltaflow.geometry import relative_pose
 
 FRAME_RATE_HZ = 10.0
@@ -105,8 +106,9 @@ def read_frame(sweep: Sweep, options: NuScenesGTOptions) -> np.ndarray:
 
 
 def convert_scene(plan: ScenePlan, out_path: str | Path, options: NuScenesGTOptions | None = None,
-                  on_frame: Callable[[], None] | None = None) -> ConvertResult:
-    """Write ``out_path`` for one scene; raises NuScenesError (nothing written) on bad input."""
+                  on_frame: Callable[[], None] | None = None, trust_poses: bool = False) -> ConvertResult:
+    """Write ``out_path`` for one scene; raises NuScenesError (nothing written) on bad input, also for poses
+    that do not fit the sweeps (:mod:`deltaflow.data.pose_check`) unless ``trust_poses``."""
     options = options or NuScenesGTOptions()
     method = resolve_ground_method(options.ground)
     where = f"scene {plan.name}"
@@ -123,6 +125,9 @@ def convert_scene(plan: ScenePlan, out_path: str | Path, options: NuScenesGTOpti
     for s in sweeps:                                 # fail before writing anything
         if not s.path.is_file():
             raise NuScenesError(f"{s.path}: missing LIDAR_TOP point file (sample_data {s.token} of {where})")
+    verify_poses(lambda i: read_frame(sweeps[i], options), np.stack([s.world_SE3_ego for s in sweeps]),
+                 pair_positions(len(sweeps), timing.has_successor), names=[s.path.name for s in sweeps], where=where,
+                 trust=trust_poses, error=NuScenesError)
     frames = points_total = labelled = 0
     with LogWriter(out_path, file_attrs(plan, stamps, timing.starts, options)) as writer:
         points = read_frame(sweeps[0], options)

@@ -48,13 +48,14 @@ def is_complete(out_path: Path, plan: ScenePlan, options: NuScenesGTOptions) -> 
     return is_current_output(out_path, options, len(plan.sweeps))
 
 
-def _run_scene(plan: ScenePlan, out_path: str, options_json: str):
+def _run_scene(plan: ScenePlan, out_path: str, options_json: str, trust_poses: bool = False):
     """(scene, frames, points, segments, seconds, error or None); never raises for a bad scene."""
     t0 = time.perf_counter()
     for stale in stale_temporaries(Path(out_path)):
         stale.unlink(missing_ok=True)
     try:
-        r = convert_scene(plan, out_path, NuScenesGTOptions.model_validate_json(options_json), on_frame=frame_callback())
+        r = convert_scene(plan, out_path, NuScenesGTOptions.model_validate_json(options_json), on_frame=frame_callback(),
+                          trust_poses=trust_poses)
         return plan.name, r.frames, r.points, r.segments, time.perf_counter() - t0, None
     except Exception as err:  # reported per scene; the run goes on
         return plan.name, 0, 0, 0, time.perf_counter() - t0, failure_message(err, plan.name, f"scene {plan.name}", out_path)
@@ -79,8 +80,9 @@ class NuScenesSummary(PreprocessSummary):
 
 def preprocess_nuscenes(dataroot: str | Path, out_dir: str | Path, version: str, split: str | None = None,
                         workers: int = 1, options: NuScenesGTOptions | None = None, overwrite: bool = False,
-                        progress: bool = True) -> NuScenesSummary:
-    """Preprocess the scenes of ``split`` (default both) into ``out_dir/<split>/<scene>.h5``."""
+                        progress: bool = True, trust_poses: bool = False) -> NuScenesSummary:
+    """Preprocess the scenes of ``split`` (default both) into ``out_dir/<split>/<scene>.h5``; a scene whose
+    poses do not fit its sweeps fails (:mod:`deltaflow.data.pose_check`) unless ``trust_poses``."""
     t_start = time.perf_counter()
     options = options or NuScenesGTOptions()
     if workers < 1:
@@ -112,7 +114,7 @@ def preprocess_nuscenes(dataroot: str | Path, out_dir: str | Path, version: str,
         log_bar.update(1)
 
     try:
-        run_jobs(_run_scene, [(plan, o, options.model_dump_json()) for plan, o in todo], workers, frame_bar, record)
+        run_jobs(_run_scene, [(plan, o, options.model_dump_json(), trust_poses) for plan, o in todo], workers, frame_bar, record)
     finally:
         log_bar.close()
         frame_bar.close()

@@ -40,6 +40,7 @@ from deltaflow.data import schema
 from deltaflow.data.checks import check_coordinates, sweep_timing
 from deltaflow.data.ground_fit import ground_mask as fit_ground, resolve_ground_method
 from deltaflow.data.h5io import LogWriter, segment_starts_attr
+from deltaflow.data.pose_check import pair_positions, verify_poses
 from deltaflow.data.waymo.frame import WaymoFrame, decode_frame
 from deltaflow.data.waymo.range_image import apply_rigid
 from deltaflow.data.waymo.tfrecord import WaymoDataError, read_records
@@ -263,9 +264,11 @@ class TFRecordSegment:
 
 def convert_segment(segment, out_path: str | Path, options: WaymoOptions | None = None,
                     maps_dir: str | Path | None = None, on_frame: Callable[[], None] | None = None,
-                    compression: str | None = None) -> ConvertResult:
+                    compression: str | None = None, trust_poses: bool = False) -> ConvertResult:
     """Write ``out_path`` for one segment (a .tfrecord path, a ``TFRecordSegment`` or a
-    ``v2.ParquetSegment``). Raises WaymoDataError (nothing written)."""
+    ``v2.ParquetSegment``). Raises WaymoDataError (nothing written), also for poses that do not fit the
+    frames (:mod:`deltaflow.data.pose_check`, run on frames kept while the segment streams by, before the
+    file is committed) unless ``trust_poses``."""
     options = options or WaymoOptions()
     seg = TFRecordSegment(segment) if isinstance(segment, (str, Path)) else segment
     name, stamps = seg.stamps()
@@ -299,9 +302,15 @@ def convert_segment(segment, out_path: str | Path, options: WaymoOptions | None 
             check_coordinates(f.points, f"{seg.frame_where(i)}: TOP points", error=WaymoDataError)
         return f
 
+    pairs = pair_positions(len(stamps), timing.has_successor)
+    checked = {*pairs, *(i + 1 for i in pairs)}
+    kept, poses = {}, []
     with LogWriter(out_path, attrs, compression=compression) as writer:
         cur = next_frame(0)
         for i, ts in enumerate(stamps):
+            poses.append(cur.pose)
+            if i in checked:
+                kept[i] = cur.points
             nxt = next_frame(i + 1) if i + 1 < len(stamps) else None
             if raster is not None:
                 world = apply_rigid(cur.pose, cur.points) + cur.map_pose_offset
@@ -319,5 +328,7 @@ def convert_segment(segment, out_path: str | Path, options: WaymoOptions | None 
             if on_frame is not None:
                 on_frame()
             cur = nxt
+        verify_poses(kept.__getitem__, np.stack(poses), pairs, names=[f"#{i}" for i in range(len(stamps))],
+                     where=seg.where, trust=trust_poses, error=WaymoDataError)
     ground_desc = method if not fallbacks else f"{method} (RANSAC plane on {fallbacks} of {frames} frames)"
     return ConvertResult(frames, points, timing.num_segments, ground_desc)

@@ -51,13 +51,14 @@ def _is_complete(out_path: Path, options: WaymoOptions) -> bool:
     return is_current_output(out_path, options)
 
 
-def _run_segment(spec: tuple, out_path: str, options_json: str, maps_dir: str | None, compression: str | None):
+def _run_segment(spec: tuple, out_path: str, options_json: str, maps_dir: str | None, compression: str | None,
+                 trust_poses: bool = False):
     """(name, frames, points, segments, ground, error or None); never raises for a bad segment."""
     _remove_stale_temps(Path(out_path))
     seg = _open(spec)
     try:
         r = convert_segment(seg, out_path, WaymoOptions.model_validate_json(options_json), maps_dir,
-                            on_frame=frame_callback(), compression=compression)
+                            on_frame=frame_callback(), compression=compression, trust_poses=trust_poses)
         return seg.name, r.frames, r.points, r.segments, r.ground, None
     except Exception as err:  # reported per segment; the run goes on
         return seg.name, 0, 0, 0, "", failure_message(err, seg.name, seg.where, out_path)
@@ -65,10 +66,11 @@ def _run_segment(spec: tuple, out_path: str, options_json: str, maps_dir: str | 
 
 def preprocess_waymo(raw_dir: str | Path, out_dir: str | Path, workers: int = 1, options: WaymoOptions | None = None,
                      maps_dir: str | Path | None = None, overwrite: bool = False, progress: bool = True,
-                     compression: str | None = None) -> PreprocessSummary:
+                     compression: str | None = None, trust_poses: bool = False) -> PreprocessSummary:
     """``raw_dir/*.tfrecord`` (or the v2 root's segments) → ``out_dir/<segment>.h5`` and the index pickles.
     ``maps_dir`` (default ``raw_dir/maps`` when present) holds ZeroFlow-layout ground rasters per segment
-    (named by the .tfrecord file's stem, or the v2 context name)."""
+    (named by the .tfrecord file's stem, or the v2 context name). A segment whose poses do not fit its
+    frames fails (:mod:`deltaflow.data.pose_check`) unless ``trust_poses``."""
     t0 = time.perf_counter()
     options = options or WaymoOptions()
     if workers < 1:
@@ -87,7 +89,7 @@ def preprocess_waymo(raw_dir: str | Path, out_dir: str | Path, workers: int = 1,
             summary.logs_skipped.append(seg.name)
         else:
             todo.append((_spec(seg), str(out_path)))
-    args = (options.model_dump_json(), None if maps_dir is None else str(maps_dir), compression)
+    args = (options.model_dump_json(), None if maps_dir is None else str(maps_dir), compression, trust_poses)
     bar = tqdm(total=len(todo), desc="segments", unit="segment", disable=not progress, position=0)
     frame_bar = tqdm(total=sum(count_records(s[1]) for s, _ in todo if s[0] == "v1") or None, desc="frames",
                      unit="frame",
