@@ -299,6 +299,8 @@ def _likely_cause(result: PoseCheck, poses: np.ndarray, rels: dict, scan) -> str
     moving = any(np.linalg.norm(p.icp_motion[:3, 3]) > 0.03 or _angle_deg(p.icp_motion) > 0.3 for p in result.pairs)
     if still and moving:
         return "the poses stand still while the scans move (constant or repeated poses)"
+    if not moving and not still:
+        return "the poses move while the scans stand still (poses of another log or another time)"
     # Motion seen from another frame keeps its rotation angle and (nearly) its translation length.
     same_size = all(abs(_angle_deg(p.poses_motion) - _angle_deg(p.icp_motion)) <= max(0.5, 0.2 * _angle_deg(p.icp_motion))
                     and abs(np.linalg.norm(p.poses_motion[:3, 3]) - np.linalg.norm(p.icp_motion[:3, 3]))

@@ -75,3 +75,11 @@ def test_pair_positions_are_spread_and_stay_in_segments():
     assert pair_positions(101, lambda i: True) == [0, 50, 99]
     assert pair_positions(6, lambda i: i != 2) == [0, 3, 4]     # a gap after frame 2
     assert pair_positions(1, lambda i: True) == []
+
+
+def test_moving_poses_for_standing_scans(ouster):
+    pts = [ouster[0][0]] * 3                     # one scan three times: the sensor stood still
+    drive = np.tile(np.eye(4), (3, 1, 1))
+    drive[:, 0, 3] = [0.0, 1.0, 2.0]
+    res = check_poses(lambda i: pts[i], drive, [0, 1])
+    assert not res.ok and "move while the scans stand still" in res.cause, (res.figures(), res.cause)
