@@ -240,21 +240,10 @@ def register(subparsers) -> None:
     k.add_argument("out", type=Path, help="output .h5 file (one sequence) or folder (<folder>/<seq>.h5)")
     k.add_argument("--poses", type=Path, default=None, metavar="FILE",
                    help="cam0 poses file in KITTI's format (default SEQ/poses.txt or dataset/poses/SEQ.txt)")
-    k.add_argument("--odometry", choices=["kiss-icp"], default=None,
-                   help="estimate Velodyne poses from the scans with KISS-ICP instead (pip install kiss-icp)")
-    k.add_argument("--odometry-max-range", type=float, default=100.0, metavar="M",
-                   help="KISS-ICP's maximum range in metres (default 100)")
-    k.add_argument("--ground", choices=GROUND_METHODS, default="auto",
-                   help="ground points: linefit, a RANSAC plane per scan, or none; auto (default) = linefit when "
-                        "installed, else ransac")
-    k.add_argument("--ground-threshold", type=float, default=0.3,
-                   help="metres above the ground plane still counted as ground (default 0.3)")
+    _add_odometry_and_ground(k, "estimate Velodyne poses from the scans with KISS-ICP instead (pip install kiss-icp)")
     k.add_argument("--no-labels", action="store_true", help="ignore labels/ (points, ground and poses only)")
     k.add_argument("--overwrite", action="store_true", help="rewrite sequences that are already complete")
-    k.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
-    k.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
-    k.add_argument("--no-progress", action="store_true", help="no progress bar")
-    k.add_argument("--debug", action="store_true", help="show tracebacks")
+    _add_run_options(k)
     k.set_defaults(func=_run_kitti)
 
     o = sub.add_parser("ouster", help="an Ouster recording (.pcap + metadata .json, or .osf), via ouster-sdk",
@@ -287,19 +276,8 @@ def register(subparsers) -> None:
     b.add_argument("--lidar-topic", default=None, help="the sensor_msgs/PointCloud2 topic of the scans")
     b.add_argument("--pose-topic", default=None, help="poses from this nav_msgs/Odometry topic (pose of child_frame_id)")
     b.add_argument("--tf", default=None, metavar="PARENT:CHILD", help="poses from this /tf edge, e.g. world:base_link")
-    b.add_argument("--odometry", choices=["kiss-icp"], default=None,
-                   help="poses from KISS-ICP LiDAR odometry over the scans (pip install kiss-icp)")
-    b.add_argument("--odometry-max-range", type=float, default=100.0, metavar="M",
-                   help="KISS-ICP's maximum range in metres (default 100)")
-    b.add_argument("--ground", choices=GROUND_METHODS, default="auto",
-                   help="ground points: linefit, a RANSAC plane per scan, or none; auto (default) = linefit when "
-                        "installed, else ransac")
-    b.add_argument("--ground-threshold", type=float, default=0.3,
-                   help="metres above the ground plane still counted as ground (default 0.3)")
-    b.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
-    b.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
-    b.add_argument("--no-progress", action="store_true", help="no progress bar")
-    b.add_argument("--debug", action="store_true", help="show tracebacks")
+    _add_odometry_and_ground(b, "poses from KISS-ICP LiDAR odometry over the scans (pip install kiss-icp)")
+    _add_run_options(b)
     b.set_defaults(func=_run_rosbag)
 
     w = sub.add_parser("waymo", help="Waymo Open v1.4 scene-flow TFRecords (a folder of segment-*.tfrecord)",
@@ -381,22 +359,30 @@ def _run_folder(args: argparse.Namespace) -> int:
     return _self_supervise(out, args) if args.self_supervised else 0
 
 
-def _add_recording_options(p) -> None:
-    p.add_argument("--poses", type=Path, default=None, metavar="FILE", help="one pose per scan (see above)")
-    p.add_argument("--odometry", choices=["kiss-icp"], default=None,
-                   help="poses from KISS-ICP over the scans, deskewed with the point times (pip install kiss-icp)")
+def _add_odometry_and_ground(p, odometry_help: str) -> None:
+    p.add_argument("--odometry", choices=["kiss-icp"], default=None, help=odometry_help)
     p.add_argument("--odometry-max-range", type=float, default=100.0, metavar="M",
                    help="KISS-ICP's maximum range in metres (default 100)")
-    p.add_argument("--no-deskew", action="store_true", help="keep the points as measured (no motion compensation)")
     p.add_argument("--ground", choices=GROUND_METHODS, default="auto",
                    help="ground points: linefit, a RANSAC plane per scan, or none; auto (default) = linefit when "
                         "installed, else ransac")
     p.add_argument("--ground-threshold", type=float, default=0.3,
                    help="metres above the ground plane still counted as ground (default 0.3)")
+
+
+def _add_run_options(p) -> None:
     p.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
     p.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def _add_recording_options(p) -> None:
+    p.add_argument("--poses", type=Path, default=None, metavar="FILE", help="one pose per scan (see above)")
+    _add_odometry_and_ground(p, "poses from KISS-ICP over the scans, deskewed with the point times (pip install "
+                                "kiss-icp)")
+    p.add_argument("--no-deskew", action="store_true", help="keep the points as measured (no motion compensation)")
+    _add_run_options(p)
 
 
 def _recording_out(args) -> Path:
