@@ -3,6 +3,7 @@ and ``… rosbag BAG OUT``."""
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from deltaflow.data.ground_fit import GROUND_METHODS
@@ -211,7 +212,7 @@ def register(subparsers) -> None:
                        description=FOLDER_DESCRIPTION, epilog=FOLDER_EPILOG,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     f.add_argument("dir", type=Path, help="folder of point files, one per frame (formats above)")
-    f.add_argument("out", type=Path, help="output .h5 file (a folder → <folder>/<DIR name>.h5)")
+    f.add_argument("out", help="output .h5 file (a folder → <folder>/<DIR name>.h5); a name ending in / is a folder")
     f.add_argument("--poses", type=Path, default=None, metavar="FILE",
                    help="poses file (default DIR/poses.txt or DIR/poses.npy)")
     f.add_argument("--odometry", choices=["kiss-icp"], default=None,
@@ -249,7 +250,7 @@ def register(subparsers) -> None:
     o = sub.add_parser("ouster", help="an Ouster recording (.pcap + metadata .json, or .osf), via ouster-sdk",
                        description=OUSTER_DESCRIPTION, epilog=CHECKS_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     o.add_argument("recording", type=Path, help="the .pcap or .osf file")
-    o.add_argument("out", type=Path, help="output .h5 file (a folder → <folder>/<recording name>.h5)")
+    o.add_argument("out", help="output .h5 file (a folder → <folder>/<recording name>.h5); a name ending in / is a folder")
     o.add_argument("--meta", type=Path, default=None, metavar="JSON", help="the sensor metadata of a .pcap")
     o.add_argument("--sensor", type=int, default=0, help="which sensor of a multi-sensor recording (default 0)")
     _add_recording_options(o)
@@ -260,7 +261,7 @@ def register(subparsers) -> None:
                        description=VELODYNE_DESCRIPTION, epilog=CHECKS_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     v.add_argument("recording", type=Path, help="the .pcap file, or the ROS 1 .bag / ROS 2 bag folder")
-    v.add_argument("out", type=Path, help="output .h5 file (a folder → <folder>/<recording name>.h5)")
+    v.add_argument("out", help="output .h5 file (a folder → <folder>/<recording name>.h5); a name ending in / is a folder")
     v.add_argument("--model", default=None, help="the sensor: VLP-16, VLP-32C, HDL-32E, HDL-64E, VLS-128, …")
     v.add_argument("--topic", default=None, help="the velodyne_msgs/VelodyneScan topic of a bag (when it has several)")
     v.add_argument("--calibration", type=Path, default=None, metavar="YAML",
@@ -271,7 +272,7 @@ def register(subparsers) -> None:
     b = sub.add_parser("rosbag", help="a ROS 1 or ROS 2 bag (sensor_msgs/PointCloud2 scans), read without ROS",
                        description=ROSBAG_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     b.add_argument("bag", type=Path, help="ROS 1 .bag file, or ROS 2 bag folder (sqlite3 or mcap)")
-    b.add_argument("out", type=Path, nargs="?", help="output .h5 file (a folder → <folder>/<bag name>.h5)")
+    b.add_argument("out", nargs="?", help="output .h5 file (a folder → <folder>/<bag name>.h5; a name ending in / is a folder)")
     b.add_argument("--list-topics", action="store_true", help="print the bag's topics, types and counts, and exit")
     b.add_argument("--lidar-topic", default=None, help="the sensor_msgs/PointCloud2 topic of the scans")
     b.add_argument("--pose-topic", default=None, help="poses from this nav_msgs/Odometry topic (pose of child_frame_id)")
@@ -350,13 +351,22 @@ def _run_folder(args: argparse.Namespace) -> int:
     if args.bin_layout is not None and args.bin_columns is not None:
         raise ValueError("give --bin-layout or --bin-columns, not both")
     layout = args.bin_layout if args.bin_layout is not None else args.bin_columns
-    out = args.out / f"{args.dir.resolve().name}.h5" if args.out.is_dir() else args.out
+    out = single_log_out(args.out, args.dir.resolve().name)
     s = preprocess_folder(args.dir, out, args.poses, args.frame_rate, args.ground, args.ground_threshold,
                           DEFAULT_BIN_LAYOUT if layout is None else layout, progress=not args.no_progress,
                           odometry=args.odometry, odometry_max_range_m=args.odometry_max_range,
                           trust_poses=args.trust_poses)
     _print_log_summary(s, "frames", s["frames"])
     return _self_supervise(out, args) if args.self_supervised else 0
+
+
+def single_log_out(out: str, name: str) -> Path:
+    """The .h5 path of a one-log reader's OUT: an existing folder, or a name ending in a slash (a folder
+    to create), gets ``<name>.h5`` inside; anything else is the file itself."""
+    path = Path(out)
+    if path.is_dir() or out.endswith(("/", os.sep)):
+        return path / f"{name}.h5"
+    return path
 
 
 def _add_odometry_and_ground(p, odometry_help: str) -> None:
@@ -386,7 +396,7 @@ def _add_recording_options(p) -> None:
 
 
 def _recording_out(args) -> Path:
-    return args.out / f"{args.recording.resolve().stem}.h5" if args.out.is_dir() else args.out
+    return single_log_out(args.out, args.recording.resolve().stem)
 
 
 def _finish_recording(s: dict, out: Path, args) -> int:
@@ -452,7 +462,7 @@ def _run_rosbag(args: argparse.Namespace) -> int:
         raise ValueError("give the output .h5 (or --list-topics to see what the bag holds)")
     if args.lidar_topic is None:
         raise ValueError(f"{args.bag}: give --lidar-topic (--list-topics shows the PointCloud2 topics)")
-    out = args.out / f"{args.bag.resolve().stem}.h5" if args.out.is_dir() else args.out
+    out = single_log_out(args.out, args.bag.resolve().stem)
     s = preprocess_rosbag(args.bag, out, args.lidar_topic, args.pose_topic, args.tf, args.odometry,
                           args.odometry_max_range, args.ground, args.ground_threshold, progress=not args.no_progress,
                           trust_poses=args.trust_poses)

@@ -289,3 +289,12 @@ def test_folder_help_documents_point_and_pose_formats(capsys):
     for word in (".npy", ".bin", ".ply", ".pcd", "binary_compressed", "--bin-layout", "x,y,z,i,t:float64",
                  "(F, 4, 4)", "12 numbers", "frame stem", "gap", "90 %", "5 km"):
         assert word in text, word
+
+
+def test_an_output_name_ending_in_a_slash_is_a_folder(tmp_path, capsys):
+    pts = scan(n_rings=4)[:, :3]
+    src = _folder(tmp_path, {"0.npy": pts, "1.npy": pts})
+    assert main(["preprocess", "folder", str(src), f"{tmp_path / 'new'}/", "--ground", "none", "--no-progress"]) == 0
+    assert (tmp_path / "new" / "scans.h5").is_file()          # not a file named "new"
+    assert main(["preprocess", "folder", str(src), str(tmp_path / "one.h5"), "--ground", "none", "--no-progress"]) == 0
+    assert (tmp_path / "one.h5").is_file()
