@@ -20,6 +20,7 @@ logger = logging.getLogger(__name__)
 GAP_FACTOR = 1.5          # an interval above 1.5 × the median interval is a gap
 MIN_INTERVAL_FACTOR = 0.5  # an interval below half the median is a duplicated or stray sweep
 MAX_ABS_COORD_M = 5000.0   # lidar returns lie within a few hundred metres of the sensor
+MAX_NAN_SHARE = 0.9        # organised clouds have many no-return (NaN) points, but not nearly all of them
 
 
 @dataclass(frozen=True)

@@ -48,7 +48,7 @@ import numpy as np
 from tqdm import tqdm
 
 from deltaflow.data import schema
-from deltaflow.data.checks import MAX_ABS_COORD_M, SweepTiming, check_coordinates, sweep_timing
+from deltaflow.data.checks import MAX_ABS_COORD_M, MAX_NAN_SHARE, SweepTiming, check_coordinates, sweep_timing
 from deltaflow.data.ground_fit import describe_ground, ground_mask, resolve_ground_method
 from deltaflow.data.odometry import odometry_poses, trajectory_summary
 from deltaflow.data.pose_check import pair_positions, verify_poses
@@ -58,7 +58,6 @@ from deltaflow.geometry import check_rigid, relative_pose
 logger = logging.getLogger(__name__)
 
 POINT_SUFFIXES = (".npy", ".bin", ".ply", ".pcd")
-MAX_NAN_SHARE = 0.9  # organised clouds have many no-return (NaN) points, but not nearly all of them
 
 
 

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from deltaflow.atomic_write import discard
 from deltaflow.data import schema
-from deltaflow.data.checks import check_coordinates, sweep_timing
+from deltaflow.data.checks import MAX_NAN_SHARE, check_coordinates, sweep_timing
 from deltaflow.data.ground_fit import describe_ground, ground_mask, resolve_ground_method
 from deltaflow.data.h5io import LogWriter, segment_starts_attr
 from deltaflow.data.pose_check import pair_positions, verify_poses
@@ -92,6 +92,9 @@ def cloud_xyz(msg, where: str) -> tuple[np.ndarray, int]:
         cols.append(np.ndarray((n,), dtype=dt, buffer=data, offset=int(f.offset), strides=(step,)).astype(np.float64))
     xyz = np.stack(cols, axis=1)
     finite = np.isfinite(xyz).all(axis=1)
+    if n == 0 or finite.sum() <= (1 - MAX_NAN_SHARE) * n:   # organised clouds have NaN rows, not nearly all
+        raise BagDataError(f"{where}: {n - int(finite.sum()):,} of {n:,} points have NaN/Inf in x, y or z"
+                           + (": an empty scan" if n == 0 else " (more than 90 %): a broken or blinded scan"))
     xyz = xyz[finite]
     check_coordinates(xyz, where, error=BagDataError)
     return xyz, int((~finite).sum())
@@ -101,14 +104,20 @@ def _stamp_ns(header) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
-def _transform(tf) -> np.ndarray:
-    t, q = tf.translation, tf.rotation
+def _rigid(q, t, where: str) -> np.ndarray:
+    values = [q.w, q.x, q.y, q.z, t.x, t.y, t.z]
+    if not np.isfinite(values).all():
+        raise BagDataError(f"{where}: pose has NaN/Inf (position {t.x}, {t.y}, {t.z}; orientation w {q.w}, x {q.x}, "
+                           f"y {q.y}, z {q.z})")
     return se3_from_rt(quat_to_rotation(q.w, q.x, q.y, q.z), [t.x, t.y, t.z])
 
 
-def _pose_of(pose) -> np.ndarray:
-    p, q = pose.position, pose.orientation
-    return se3_from_rt(quat_to_rotation(q.w, q.x, q.y, q.z), [p.x, p.y, p.z])
+def _transform(tf, where: str = "transform") -> np.ndarray:
+    return _rigid(tf.rotation, tf.translation, where)
+
+
+def _pose_of(pose, where: str = "pose") -> np.ndarray:
+    return _rigid(pose.orientation, pose.position, where)
 
 
 @dataclass
@@ -208,16 +217,18 @@ def read_bag(bag: str | Path, lidar_topic: str, pose_topic: str | None = None, t
             msg = r.deserialize(raw, conn.msgtype)
             if conn.topic == "/tf_static":
                 for t in msg.transforms:
-                    statics[t.header.frame_id, t.child_frame_id] = _transform(t.transform)
+                    statics[t.header.frame_id, t.child_frame_id] = _transform(
+                        t.transform, f"{bag} /tf_static {t.header.frame_id} → {t.child_frame_id}")
             elif conn.topic == pose_topic:
                 pose_stamps.append(_stamp_ns(msg.header))
-                track_poses.append(_pose_of(msg.pose.pose))
+                track_poses.append(_pose_of(msg.pose.pose, f"{bag} {pose_topic} message {len(pose_stamps) - 1} "
+                                                           f"(stamp {pose_stamps[-1]})"))
                 base_frame = base_frame or msg.child_frame_id
             elif conn.topic == "/tf" and tf_edge is not None:
                 for t in msg.transforms:
                     if t.header.frame_id == world and t.child_frame_id == child:
                         pose_stamps.append(_stamp_ns(t.header))
-                        track_poses.append(_transform(t.transform))
+                        track_poses.append(_transform(t.transform, f"{bag} /tf {world} → {child} at {pose_stamps[-1]}"))
             elif conn.topic == lidar_topic:
                 scan_stamps.append(_stamp_ns(msg.header))
                 cloud_frame = msg.header.frame_id

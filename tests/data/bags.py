@@ -28,7 +28,7 @@ def base_pose(i: int) -> np.ndarray:
 
 def write_bag(path, scans: int = 5, float64: bool = False, extra_field: bool = True, nan_rows: int = 0,
               odometry: bool = True, tf: bool = True, tf_static: bool = True, drop: tuple = (), seed: int = 0,
-              mount: np.ndarray = MOUNT, static_mount: np.ndarray | None = None):
+              mount: np.ndarray = MOUNT, static_mount: np.ndarray | None = None, nan_pose_at: int | None = None):
     """Returns (world points, base poses by stamp). ``mount``: the LiDAR's true lidar → base transform;
     ``static_mount``: what /tf_static says it is (default: the truth)."""
     from rosbags.typesys import Stores, get_typestore
@@ -63,6 +63,9 @@ def write_bag(path, scans: int = 5, float64: bool = False, extra_field: bool = T
         for i in range(scans + 1):   # odometry/tf one step beyond the last scan: every scan is interpolated
             stamp = T0 + i * STEP_NS
             pose = base_pose(i)
+            if i == nan_pose_at:
+                pose = pose.copy()
+                pose[1, 3] = np.nan
             if odometry:
                 odo = T["nav_msgs/msg/Odometry"](
                     header=header(stamp, "odom"), child_frame_id="base_link",

@@ -166,3 +166,17 @@ def test_a_wrong_extrinsic_fails_the_poses_check(tmp_path, capsys):
     assert "poses check: FAILED (trusted)" in capsys.readouterr().out
     with h5py.File(tmp_path / "x.h5") as h5:
         assert h5.attrs["pose_check"].startswith("poses check: FAILED (trusted)")
+
+
+@pytest.mark.parametrize("kind, words", [
+    ("nan_scan", "scan 1700000000050000000: 14,300 of 14,300 points have NaN/Inf in x, y or z (more than 90 %)"),
+    ("nan_pose", "/odom message 2 (stamp 1700000000200000000): pose has NaN/Inf (position 0.6, nan, 0.0"),
+])
+def test_nan_scans_and_poses_are_one_line_errors(tmp_path, capsys, kind, words):
+    bag = tmp_path / "run"
+    write_bag(bag, scans=3, **({"nan_rows": 10**6} if kind == "nan_scan" else {"nan_pose_at": 2}))
+    rc = main(["preprocess", "rosbag", str(bag), str(tmp_path / "x.h5"), "--lidar-topic", "/points",
+               "--pose-topic", "/odom", "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 1 and err.count("\n") == 1 and words in err, err
+    assert not (tmp_path / "x.h5").exists()
