@@ -32,6 +32,14 @@ def temp_path_for(path: str | Path) -> Path:
     return path.with_name(f".{path.name}{TEMP_MARK}{os.getpid()}")
 
 
+def suffixed_temp_path(path: str | Path) -> Path:
+    """:func:`temp_path_for` with the destination's suffix appended, for writers that choose their format by
+    the suffix (matplotlib's animation writers): the pid stays in the name, so concurrent writers stay apart
+    and :func:`stale_temporaries` still finds it."""
+    path = Path(path)
+    return path.with_name(temp_path_for(path).name + path.suffix)
+
+
 def stale_temporaries(path: str | Path) -> list[Path]:
     """Temporaries of ``path`` left by killed writers (any pid)."""
     path = Path(path)

@@ -31,3 +31,15 @@ def test_a_file_in_the_way_is_named(tmp_path):
     blocker.write_text("x")
     with pytest.raises(OutputError, match="exists as a file"):
         write_text(blocker / "eval.json", "{}")
+
+
+def test_a_suffixed_temporary_keeps_the_pid_and_is_found_as_stale(tmp_path):
+    import os
+
+    from deltaflow.atomic_write import stale_temporaries, suffixed_temp_path
+
+    out = tmp_path / "bev.gif"
+    tmp = suffixed_temp_path(out)
+    assert tmp.name == f".bev.gif.tmp-{os.getpid()}.gif" and tmp.suffix == ".gif"
+    tmp.write_bytes(b"partial")
+    assert stale_temporaries(out) == [tmp]

@@ -71,13 +71,16 @@ def run(args) -> int:
     if len(args.inputs) != 2:
         raise ValueError("give MODEL sample.npz (one sample) or DATA --model MODEL (a folder of logs)")
     args.input = Path(args.inputs[1])
+    if args.output.suffix != ".npy":   # never write another name than the one asked for
+        raise ValueError(f"-o {args.output}: one sample's flow is written as an .npy array ((N, 3) float32); give a "
+                         f"name ending in .npy (FLOWS.h5 is the output of DATA --model MODEL)")
     frames, poses, ground = read_sample_npz(args.input)
     model = load_model(args, args.inputs[0], num_frames=args.num_frames)
     try:
         flow = model.predict(frames, poses, ground)
     except ValueError as err:   # the sample's content: name the file it came from
         raise ValueError(f"{args.input}: {err}") from None
-    out = args.output if args.output.suffix == ".npy" else args.output.with_suffix(".npy")
+    out = args.output
     with atomic_path(out) as tmp, open(tmp, "wb") as fh:
         np.save(fh, flow)
     n_moving = int((np.linalg.norm(flow, axis=1) > 0.05).sum()) if len(flow) else 0
@@ -98,6 +101,10 @@ def run_sequence(args, data: Path) -> int:
     model = load_model(args, args.model, num_frames=args.num_frames)
     summary = predict_logs(model, data, args.output, batch_size=args.batch_size, progress=not args.no_progress)
     resumed = f" ({summary.resumed_logs} log(s) from an earlier run)" if summary.resumed_logs else ""
-    print(f"wrote {summary.path}: flow of {summary.sweeps} sweeps of {summary.logs} log(s){resumed}; "
-          f"next: deltaflow eval {data} --predictions {summary.path}")
+    from deltaflow.data.index import build_index
+
+    labelled = any(any(lf.has_flow) for lf in build_index(data).logs)
+    following = (f"deltaflow eval {data} --predictions {summary.path}" if labelled else
+                 f"deltaflow view {summary.path} -o scene.rrd (the logs have no ground truth to evaluate against)")
+    print(f"wrote {summary.path}: flow of {summary.sweeps} sweeps of {summary.logs} log(s){resumed}; next: {following}")
     return 0

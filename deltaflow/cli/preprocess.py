@@ -18,9 +18,10 @@ output file):
   5 km, or all zero, are an error.
   poses are checked against the scans on up to 3 consecutive pairs spread over the log: the median
   distance of each (non-ground, 2-50 m) point to its nearest neighbour in the next scan, moved by the
-  poses, by no motion, and by point-to-plane ICP. Poses fitting worse than no motion (by 2 cm / 10 %)
-  or worse than ICP by more than max(3 cm, 50 % of its residual) are an error naming the likely cause
-  (inverted, camera-frame, another frame's or another log's poses); --trust-poses proceeds anyway."""
+  poses, by no motion, and by point-to-plane ICP started from the poses. Poses fitting far worse than
+  no motion (2x + 5 cm), or that ICP moves away from to a fit better by more than max(3 cm, 50 % of its
+  residual), are an error naming the likely cause (inverted, camera-frame, another frame's or another
+  log's poses); --trust-poses proceeds anyway."""
 
 AV2_EPILOG = CHECKS_HELP + """
   AV2 poses: identical repeated rows of city_SE3_egovehicle.feather are merged; two different rows for

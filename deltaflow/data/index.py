@@ -86,13 +86,18 @@ class FrameIndex:
 
 
 def list_log_files(paths_or_dir) -> list[Path]:
-    """``*.h5`` files of a folder (sorted), or the given file list."""
+    """``*.h5`` log files of a folder (sorted; predictions files of ``deltaflow predict`` kept there are not
+    logs and are left out), or the given file list."""
     if isinstance(paths_or_dir, (str, os.PathLike)):
         p = Path(paths_or_dir)
         if p.is_dir():
-            files = sorted(f for f in p.glob("*.h5") if not f.name.startswith("."))
+            from deltaflow.data.prediction_file import is_prediction_file
+
+            found = sorted(f for f in p.glob("*.h5") if not f.name.startswith("."))
+            files = [f for f in found if not is_prediction_file(f)]   # a FLOWS.h5 of `predict` kept beside them
             if not files:
-                raise FileNotFoundError(f"{p}: no .h5 log files")
+                also = f" (only the predictions file {found[0].name})" if found else ""
+                raise FileNotFoundError(f"{p}: no .h5 log files{also}")
             return files
         return [p]
     return [Path(x) for x in paths_or_dir]

@@ -13,17 +13,25 @@ measured per pair:
 
 * ``with poses``: the poses' relative motion ``inv(P_{i+1}) · P_i``;
 * ``no motion``: the identity;
-* ``ICP``: point-to-plane ICP (scipy's k-d tree, 25 Gauss–Newton steps) started from the better of
-  the two: the scans' own best fit, a floor for what good poses reach.
+* ``ICP``: point-to-plane ICP (scipy's k-d tree, 25 Gauss–Newton steps) started from the poses, and
+  from no motion when that fits better: the scans' own best fit, a floor for what good poses reach.
 
-The poses fail (median over the pairs) when they fit **worse than no motion**
-(``with poses > no motion + max(5 cm, 25 %)``) or **worse than the scans' own fit by more than the
-tolerance** (``with poses > ICP + max(10 cm, 50 % of the ICP residual)``); both margins keep
-sensor-noise-level differences and unregistrable scenes (a residual that no motion improves) from
-failing a log. On a failure the likely cause is named by trying the usual mistakes on the same pairs:
-inverted poses, camera-frame (KITTI cam0) poses, or a motion of the right size in another frame (an
-extrinsic: sensor vs base frame); else poses of another log or out of step with the scans. Readers
-raise the message as their error unless told to trust the poses (``--trust-poses``).
+The poses fail when, on a majority of the pairs, either
+
+* they fit **far worse than no motion**: over 2× its residual + 5 cm (wildly wrong poses: inverted,
+  another log's, camera-frame at speed, where ICP cannot reach the scans' fit from them), or
+* the ICP started from them **moves away** (more than max(3 cm, 10 % of the step) or 0.25°) **and fits
+  better by more than the tolerance**, max(3 cm, 50 % of its residual): the poses are not where the
+  scans fit.
+
+Merely fitting worse than no motion fails nothing: when most points ride along with the sensor
+(traffic beside it on a highway), "no motion" fits them better than the static world does, and the
+right poses are still the static world's optimum, from which ICP does not move. The margins keep
+sensor-noise-level differences and unregistrable scenes from failing a log. On a failure the likely
+cause is named by trying the usual mistakes on the same pairs: inverted poses, camera-frame (KITTI
+cam0) poses, a reversed list, standing poses or standing scans, a motion of the right size in another
+frame (an extrinsic: sensor vs base frame); else poses of another log or out of step with the scans.
+Readers raise the message as their error unless told to trust the poses (``--trust-poses``).
 
 A hand-written ICP rather than KISS-ICP: the check must run in every reader without the optional
 ``odometry`` extra, and one scipy k-d tree per scan is all it needs.
@@ -43,8 +51,10 @@ SOURCE_VOXEL_M = 0.25
 TARGET_VOXEL_M = 0.05       # removes duplicate returns; keeps the surfaces' detail
 MAX_SOURCE_POINTS = 5000    # a median of 5,000 residuals is steady to well under a centimetre
 MIN_POINTS = 300             # fewer non-ground points than this: the pair is not checked
-WORSE_THAN_NO_MOTION = (0.02, 0.10)    # metres, share of the no-motion residual
+WORSE_THAN_NO_MOTION = (0.02, 0.10)    # metres, share of the no-motion residual: said, not failed on
+FAR_WORSE = (0.05, 2.0)                # metres + factor of the no-motion residual: failed on
 TOLERANCE = (0.03, 0.50)               # metres, share of the ICP residual
+MOVED_M, MOVED_SHARE, MOVED_DEG = 0.03, 0.1, 0.25   # ICP from the poses went elsewhere: metres, share of the step, °
 ICP_STEPS = 25
 ICP_MAX_PAIR_M = (1.5, 0.3)  # correspondence gate, shrinking over the steps
 ICP_NORMAL_NEIGHBOURS = 10
@@ -61,9 +71,30 @@ class PairFit:
     frames: tuple[str, str]
     with_poses: float
     no_motion: float
-    icp: float
+    icp: float                    # the scans' own best fit (ICP from the poses or from no motion)
+    icp_from_poses: float         # ICP started from the poses: their neighbourhood's best fit
+    moved_m: float                # how far that ICP moved away from the poses
+    moved_deg: float
     poses_motion: np.ndarray      # (4, 4) dst_SE3_src from the poses
-    icp_motion: np.ndarray        # (4, 4) the ICP's
+    icp_motion: np.ndarray        # (4, 4) the best fit's
+
+    @property
+    def moved(self) -> bool:
+        """ICP from the poses went clearly elsewhere: the poses are not where the scans fit."""
+        step = float(np.linalg.norm(self.poses_motion[:3, 3]))
+        return self.moved_m > max(MOVED_M, MOVED_SHARE * step) or self.moved_deg > MOVED_DEG
+
+    @property
+    def worse_than_no_motion(self) -> bool:
+        return self.with_poses > self.no_motion + _margin(WORSE_THAN_NO_MOTION, self.no_motion)
+
+    @property
+    def far_worse_than_no_motion(self) -> bool:
+        return self.with_poses > FAR_WORSE[1] * self.no_motion + FAR_WORSE[0]
+
+    @property
+    def worse_than_registration(self) -> bool:
+        return self.moved and self.with_poses > self.icp_from_poses + _margin(TOLERANCE, self.icp_from_poses)
 
 
 @dataclass
@@ -84,8 +115,10 @@ class PoseCheck:
         if not self.pairs:
             return f"not checked ({self.skipped})"
         wp, nm, icp = (_median([getattr(p, k) for p in self.pairs]) for k in ("with_poses", "no_motion", "icp"))
+        moved = _median([p.moved_m for p in self.pairs])
         return (f"median nearest-point residual {wp:.3f} m with the poses, {nm:.3f} m with no motion, "
-                f"{icp:.3f} m after ICP ({len(self.pairs)} frame pair{'s' * (len(self.pairs) > 1)}: "
+                f"{icp:.3f} m after ICP (which, started from the poses, moves {moved:.3f} m away) "
+                f"({len(self.pairs)} frame pair{'s' * (len(self.pairs) > 1)}: "
                 f"{', '.join(f'{a}→{b}' for a, b in (p.frames for p in self.pairs))})")
 
     def message(self, flag: str = "--trust-poses") -> str:
@@ -127,12 +160,15 @@ def check_poses(load: Callable[[int], np.ndarray], poses: np.ndarray, pairs: Seq
     if not result.pairs:
         result.skipped = f"fewer than {MIN_POINTS} non-ground points within {MAX_RANGE_M:g} m in the scans"
         return result
-    wp, nm, icp = (_median([getattr(p, k) for p in result.pairs]) for k in ("with_poses", "no_motion", "icp"))
-    if wp > nm + max(WORSE_THAN_NO_MOTION[0], WORSE_THAN_NO_MOTION[1] * nm):
-        result.problem = "they fit worse than no motion at all"
-    elif wp > icp + max(TOLERANCE[0], TOLERANCE[1] * icp):
-        result.problem = (f"they fit worse than the scans' own registration by more than the tolerance "
-                          f"(max({TOLERANCE[0]:g} m, {TOLERANCE[1]:.0%} of the ICP residual))")
+    n = len(result.pairs)   # a majority of the pairs decides
+    worse = 2 * sum(p.worse_than_no_motion for p in result.pairs) > n
+    if 2 * sum(p.far_worse_than_no_motion for p in result.pairs) > n:
+        result.problem = (f"they fit worse than no motion at all (over {FAR_WORSE[1]:g}× its residual + "
+                          f"{FAR_WORSE[0]:g} m)")
+    elif 2 * sum(p.far_worse_than_no_motion or p.worse_than_registration for p in result.pairs) > n:
+        result.problem = (f"ICP started from them moves away and fits the scans better by more than the tolerance "
+                          f"(max({TOLERANCE[0]:g} m, {TOLERANCE[1]:.0%} of its residual))"
+                          + ("; they fit worse than no motion, too" if worse else ""))
     if result.problem is not None:
         result.cause = _likely_cause(result, poses, rels, scan)
     return result
@@ -261,12 +297,26 @@ def _se3_exp(x: np.ndarray) -> np.ndarray:
 
 def _fit_pair(a: _Scan, b: _Scan, rel: np.ndarray, frames: tuple[str, str]) -> PairFit:
     with_poses, no_motion = _residual(a, b, rel), _residual(a, b, np.eye(4))
-    start = rel if with_poses <= no_motion else np.eye(4)
+    T_p, from_poses = _icp_from(a, b, rel, with_poses)
+    T, icp = T_p, from_poses
+    if no_motion < with_poses:   # the scans' own best fit may lie nearer no motion
+        T_0, from_zero = _icp_from(a, b, np.eye(4), no_motion)
+        if from_zero < icp:
+            T, icp = T_0, from_zero
+    away = inverse_se3(rel) @ T_p
+    return PairFit(frames, with_poses, no_motion, icp, from_poses, float(np.linalg.norm(away[:3, 3])),
+                   _angle_deg(away), rel, T)
+
+
+def _icp_from(a: _Scan, b: _Scan, start: np.ndarray, start_residual: float) -> tuple[np.ndarray, float]:
+    """ICP from ``start`` and its residual; never worse than where it started."""
     T = _icp(a, b, start)
-    icp = _residual(a, b, T)
-    if icp > min(with_poses, no_motion):   # ICP never reports worse than where it started
-        T, icp = start, min(with_poses, no_motion)
-    return PairFit(frames, with_poses, no_motion, icp, rel, T)
+    r = _residual(a, b, T)
+    return (T, r) if r < start_residual else (start, start_residual)
+
+
+def _margin(rule: tuple[float, float], residual: float) -> float:
+    return max(rule[0], rule[1] * residual)
 
 
 def _angle_deg(T: np.ndarray) -> float:

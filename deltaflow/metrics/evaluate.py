@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import pickle
 import sys
 import zipfile
@@ -91,6 +92,9 @@ def _check_predictions(index: FrameIndex, entries: list[tuple[int, int]], name: 
         return
     if name.endswith(".h5") and Path(name).exists():
         raise ValueError(f"{name}: not a predictions file of `deltaflow predict DATA` (no {KIND!r} attribute)")
+    if name.endswith(".h5") or "/" in name or os.sep in name:   # a path, not a dataset name
+        raise FileNotFoundError(f"{name}: no such predictions file; give the FLOWS.h5 that `deltaflow predict DATA "
+                                f"-o FLOWS.h5` wrote, or the name of a dataset stored in the logs")
     for li, fi in first.items():
         lf = index.logs[li]
         ts = lf.timestamps[fi]

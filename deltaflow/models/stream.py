@@ -17,8 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from deltaflow.data.checks import check_coordinates
 from deltaflow.data.odometry import kiss_icp, register
 from deltaflow.geometry import check_rigid
+
+MAX_STEP_M = 50.0   # between consecutive scans: 500 m/s at 10 Hz, beyond any vehicle (a unit or frame slip)
 
 
 @dataclass
@@ -33,6 +36,9 @@ class FlowStream:
     """A sliding window of scans over a model (any ``deltaflow.load`` result)."""
 
     def __init__(self, model, odometry_max_range: float = 100.0):
+        if not hasattr(model, "predict") or not isinstance(getattr(model, "num_frames", None), (int, np.integer)):
+            raise TypeError(f"FlowStream needs a loaded model (deltaflow.load(checkpoint or preset)), got "
+                            f"{type(model).__name__}")
         self.model = model
         self.window: deque[_Scan] = deque(maxlen=model.num_frames)
         self.odometry_max_range = float(odometry_max_range)
@@ -49,6 +55,7 @@ class FlowStream:
         if pts.ndim != 2 or pts.shape[1] < 3:
             raise ValueError(f"{where}: points must have shape (N, 3), got {pts.shape}")
         pts = np.ascontiguousarray(pts[:, :3], dtype=np.float32)
+        check_coordinates(pts[np.isfinite(pts).all(axis=1)], f"{where}: points")
         if timestamp is not None and self.window and self.window[-1].timestamp is not None \
                 and not timestamp > self.window[-1].timestamp:
             raise ValueError(f"{where}: timestamps must increase (previous {self.window[-1].timestamp})")
@@ -57,6 +64,12 @@ class FlowStream:
             raise ValueError(f"{where}: the stream started {'with' if self._poses_given else 'without'} poses; give "
                              f"a pose for every scan or for none (then KISS-ICP estimates them)")
         pose = check_rigid(pose, f"{where}: pose") if given else self._odometry_pose(pts, where)
+        if self.window:
+            step = float(np.linalg.norm(pose[:3, 3] - self.window[-1].pose[:3, 3]))
+            if not step <= MAX_STEP_M:
+                raise ValueError(f"{where}: the pose is {step:.3g} m from the previous scan's, more than "
+                                 f"{MAX_STEP_M:g} m between consecutive scans (500 m/s at 10 Hz): a pose in "
+                                 f"another unit or frame, or of another log?")
         ground = None if ground_mask is None else np.asarray(ground_mask, dtype=bool)
         if ground is not None and ground.shape != (len(pts),):
             raise ValueError(f"{where}: ground mask has shape {ground.shape}, expected ({len(pts)},)")

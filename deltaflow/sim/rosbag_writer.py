@@ -3,10 +3,13 @@
 asked, ``nav_msgs/Odometry`` of base_link in ``odom`` at every sweep stamp (``rosbags``' writer)."""
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
 
+from deltaflow.atomic_write import OutputError, temp_path_for
 from deltaflow.data import schema
 from deltaflow.data.h5io import open_log
 
@@ -28,6 +31,23 @@ def bag_writer(path: str | Path):
 def write_log_as_bag(log_path: str | Path, bag_path: str | Path, odometry: bool = True) -> int:
     """Write the sweeps of an HDF5 log (points in the base frame, poses base → world) to a ROS 2 bag
     folder; returns the number of scans."""
+    bag_path = Path(bag_path)
+    if bag_path.exists():
+        raise OutputError(f"cannot write {bag_path}: it exists; remove it or give another name")
+    # Written inside a hidden folder beside it, under its own name (a ROS 2 bag names its files after its
+    # folder), then moved into place: a killed run leaves no bag that looks complete.
+    staging = temp_path_for(bag_path)
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir(parents=True)
+    try:
+        n_scans = _write_bag(log_path, staging / bag_path.name, odometry)
+        os.replace(staging / bag_path.name, bag_path)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return n_scans
+
+
+def _write_bag(log_path, bag_path: Path, odometry: bool) -> int:
     from rosbags.typesys import Stores, get_typestore
     from scipy.spatial.transform import Rotation
 

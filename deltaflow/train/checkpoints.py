@@ -253,6 +253,15 @@ def check_resume(config: RunConfig, path: Path) -> Progress:
         said, fix = _describe_differences(diffs)
         raise ValueError(f"{path} was trained with another model config than this run's ({said}): resume with the "
                          f"checkpoint's settings ({fix}), or {_weights_only_hint(path)}")
+    trained = {"train.loss.name": ((ours.get("train") or {}).get("loss") or {}).get("name"),
+               "data.train_index": (ours.get("data") or {}).get("train_index"),
+               "data.train": (ours.get("data") or {}).get("train")}
+    asked = {"train.loss.name": config.train.loss.name, "data.train_index": config.data.train_index,
+             "data.train": config.data.train}
+    other = [f"{k}={trained[k]} (this run: {asked[k]})" for k in trained if trained[k] is not None and trained[k] != asked[k]]
+    if other:   # a resume continues one training; another recipe or other data is a new run from its weights
+        raise ValueError(f"{path} was trained with {', '.join(other)}: resume with the checkpoint's settings, or "
+                         f"{_weights_only_hint(path)} for a new run")
     seed = (ours.get("train") or {}).get("seed", config.train.seed)
     if seed != config.train.seed:
         raise ValueError(f"{path} was trained with train.seed={seed}, this run has train.seed={config.train.seed}: "

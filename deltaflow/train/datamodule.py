@@ -137,6 +137,11 @@ def _check_labels(dataset: Dataset, config: DataConfig) -> None:
         if labelled == 0:
             raise ValueError(f"{where}: no self-supervision labels in its {len(logs)} log(s) ({frames} frames): "
                              f"run `deltaflow label {where}` (or preprocess with --self-supervised) first")
+        unlabelled = [lf.log_id for lf in logs if not any(lf.has_ssl)]
+        if unlabelled:   # training on some of the logs only would be a silent choice
+            names = ", ".join(unlabelled[:3]) + (" …" if len(unlabelled) > 3 else "")
+            raise ValueError(f"{where}: {len(unlabelled)} of its {len(logs)} logs have no self-supervision labels "
+                             f"({names}): run `deltaflow label {where}` (it labels only the logs that need it)")
         if len(dataset) == 0:
             raise ValueError(f"{where}: none of the {labelled} self-labelled frames has a labelled next frame "
                              f"in its log: training needs logs of at least two consecutive sweeps")

@@ -16,7 +16,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from deltaflow.atomic_write import atomic_path, commit, discard, prepare_parent, temp_path_for
+from deltaflow.atomic_write import atomic_path, commit, discard, prepare_parent, suffixed_temp_path
 from deltaflow.data import schema
 from deltaflow.data.h5io import open_log
 from deltaflow.data.index import build_index
@@ -48,12 +48,21 @@ def read_sweeps(flows_path: str | Path, data: str | Path | None = None):
     flows_path = Path(flows_path)
     if not flows_path.is_file():
         raise FileNotFoundError(f"{flows_path}: no such predictions file (deltaflow predict DATA --model M -o FILE)")
-    with h5py.File(flows_path, "r") as flows:
+    try:
+        flows = h5py.File(flows_path, "r")
+    except OSError as err:   # the input, not the output: say so before anything is written
+        raise ValueError(f"{flows_path}: not an HDF5 file ({' '.join(str(err).split())}): give the FLOWS.h5 that "
+                         f"`deltaflow predict DATA --model M -o FLOWS.h5` wrote") from None
+    with flows:
         if flows.attrs.get(ATTR_KIND) != KIND:
             raise ValueError(f"{flows_path}: not a predictions file of `deltaflow predict DATA`")
-        data = data or flows.attrs.get("data")
+        recorded = flows.attrs.get("data")
+        data = data or recorded
         if not data:
             raise ValueError(f"{flows_path}: give --data (the folder of preprocessed logs it was predicted from)")
+        if data == recorded and not Path(data).exists():
+            raise FileNotFoundError(f"{flows_path}: its logs were predicted from {data}, which is gone: pass --data "
+                                    f"FOLDER (the preprocessed logs, moved or copied)")
         index = build_index(data)
         known = {lf.log_id for lf in index.logs}
         missing = sorted(set(flows) - known)
@@ -180,7 +189,7 @@ def write_animation(flows_path: str | Path, out: str | Path, data: str | Path | 
     anim = animation.FuncAnimation(fig, draw, frames=len(sweeps), interval=1000 / fps)
     writer = animation.PillowWriter(fps=fps) if out.suffix == ".gif" else animation.FFMpegWriter(fps=fps)
     prepare_parent(out)
-    tmp = temp_path_for(out).with_suffix(out.suffix)   # the writers choose the format by the suffix
+    tmp = suffixed_temp_path(out)   # the writers choose the format by the suffix
     try:
         anim.save(str(tmp), writer=writer)
         commit(tmp, out)

@@ -357,3 +357,9 @@ def test_python_api_runs_the_same_evaluation(data, tmp_path, capsys):
         deltaflow.metrics.write_submission(data, tmp_path / "s.zip", "v2", predictions="pred")
     report = deltaflow.metrics.write_submission(data, tmp_path / "s.zip", "v2", predictions="pred", supervised=False)
     assert report.ok and deltaflow.metrics.check_submission(tmp_path / "s.zip", "v2", data).ok
+
+
+def test_a_missing_predictions_file_is_not_read_as_a_dataset_name(data, tmp_path, capsys):
+    rc, _, err = run(capsys, "eval", data, "--predictions", str(tmp_path / "nope" / "flows.h5"))
+    assert rc == 1
+    assert_one_line(err, "eval", f"{tmp_path / 'nope' / 'flows.h5'}: no such predictions file", "deltaflow predict DATA")

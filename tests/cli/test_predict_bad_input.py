@@ -149,3 +149,11 @@ def test_unexpected_bug_is_one_line_without_traceback(capsys, monkeypatch):
     rc, err = run(capsys, "info")
     assert rc == 3
     assert_one_line(err, "internal error: KeyError", "--debug")
+
+
+def test_an_output_that_is_not_npy_is_refused_not_renamed(tmp_path, capsys):
+    rc, err = run(capsys, "predict", "ego-motion", str(sample(tmp_path)), "-o", str(tmp_path / "flow.txt"),
+                  "--num-frames", "3")
+    assert rc == 1
+    assert_one_line(err, "flow.txt: one sample's flow is written as an .npy array", "ending in .npy")
+    assert not (tmp_path / "flow.npy").exists() and not (tmp_path / "flow.txt").exists()

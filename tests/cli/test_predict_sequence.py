@@ -121,3 +121,18 @@ def test_eval_of_a_flows_file_of_other_logs_names_the_log(data, tmp_path, capsys
     rc = main(["eval", str(data), "--predictions", str(out), "--index", "flow"])
     err = capsys.readouterr().err.strip()
     assert rc == 1 and "no log" in err and "other-log" in err and len(err.splitlines()) == 1
+
+
+def test_unlabelled_logs_suggest_view_not_eval(tmp_path, capsys):
+    from deltaflow.data.folder import preprocess_folder
+    from tests.data.test_bad_folder_logs import EYE, scan
+
+    src = tmp_path / "scans"
+    src.mkdir()
+    for i in range(3):
+        np.save(src / f"{i}.npy", scan(n_rings=4)[:, :3])
+    (src / "poses.txt").write_text("\n".join([EYE] * 3) + "\n")
+    preprocess_folder(src, tmp_path / "logs" / "own.h5", ground="none", progress=False)
+    rc = main(["predict", str(tmp_path / "logs"), "--model", "ego-motion", "-o", str(tmp_path / "f.h5"), "--no-progress"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "next: deltaflow view" in out and "no ground truth" in out and "deltaflow eval" not in out

@@ -83,3 +83,17 @@ def test_moving_poses_for_standing_scans(ouster):
     drive[:, 0, 3] = [0.0, 1.0, 2.0]
     res = check_poses(lambda i: pts[i], drive, [0, 1])
     assert not res.ok and "move while the scans stand still" in res.cause, (res.figures(), res.cause)
+
+
+def test_right_poses_pass_when_most_points_ride_along_with_the_sensor(ouster):
+    """Traffic beside the sensor at its own speed (here: vehicle sides fixed in the sensor frame, lane after
+    lane, more than the scene) fits no motion better than the static world does; the poses are still right."""
+    pts, poses = ouster
+    rng = np.random.default_rng(0)
+    n = 120_000
+    sides = np.concatenate([np.c_[rng.uniform(-30, 30, n), np.full(n, float(y)) + rng.normal(0, 0.01, n),
+                                  rng.uniform(-1.0, 2.0, n)] for y in (-12, -9, -6, -3, 3, 6, 9, 12)])
+    crowded = [np.concatenate([p, sides]) for p in pts]
+    res = check_poses(lambda i: crowded[i], poses, [0, 1])
+    assert all(p.no_motion < 0.5 * p.with_poses for p in res.pairs)    # no motion fits best
+    assert res.ok, res.figures()

@@ -180,3 +180,22 @@ def test_nan_scans_and_poses_are_one_line_errors(tmp_path, capsys, kind, words):
     err = capsys.readouterr().err
     assert rc == 1 and err.count("\n") == 1 and words in err, err
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_a_bag_is_written_whole_or_not_at_all(simulated_training_data, tmp_path, monkeypatch):
+    from deltaflow.atomic_write import OutputError
+    from deltaflow.sim import rosbag_writer
+
+    log = next((simulated_training_data / "train").glob("*.h5"))
+    out = tmp_path / "bags"
+    (out / "taken").mkdir(parents=True)
+    with pytest.raises(OutputError, match="taken: it exists"):
+        rosbag_writer.write_log_as_bag(log, out / "taken")
+
+    def fail(*args):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(rosbag_writer, "_write_bag", fail)
+    with pytest.raises(RuntimeError):
+        rosbag_writer.write_log_as_bag(log, out / "bag")
+    assert sorted(p.name for p in out.iterdir()) == ["taken"]     # no bag, no staging folder

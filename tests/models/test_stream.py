@@ -109,3 +109,17 @@ def test_without_poses_and_without_kiss_icp_says_how_to_install(small, monkeypat
     stream = deltaflow.FlowStream(small)
     with pytest.raises(ValueError, match="scan 0 has no pose: KISS-ICP is not installed: pip install kiss-icp"):
         stream.push(scans(1)[0][0])
+
+
+def test_a_pose_far_from_the_previous_one_and_a_missing_model_are_errors(small):
+    stream = deltaflow.FlowStream(small)
+    (p, pose, t), (p1, _, t1) = scans(2)
+    stream.push(p, pose, t)
+    far = np.eye(4)
+    far[0, 3] = 1e9                                   # a pose in mm, or of another log
+    with pytest.raises(ValueError, match=r"scan 1 \(timestamp 1100\): the pose is 1e\+09 m from the previous scan's"):
+        stream.push(p1, far, t1)
+    with pytest.raises(ValueError, match=r"scan 1 .*points: .* beyond 5,000 m"):
+        stream.push(p1 * 1e4, pose, t1)
+    with pytest.raises(TypeError, match="FlowStream needs a loaded model .*got NoneType"):
+        deltaflow.FlowStream(None)

@@ -128,6 +128,16 @@ def test_resume_with_another_seed_is_refused(preset, simulated_training_data, tm
     assert "train.seed=42, this run has train.seed=7" in _one_line_error(capsys)
 
 
+def test_resume_with_another_recipe_or_data_is_refused(preset, simulated_training_data, tmp_path, capsys):
+    _trained_run(preset, simulated_training_data, capsys)
+    before = _last(tmp_path).read_bytes()
+    assert _train(preset, simulated_training_data, "a", "data.train=other", "train.max_epochs=2",
+                  resume="last") == 1
+    line = _one_line_error(capsys)
+    assert "was trained with data.train=train (this run: other)" in line and "--init" in line
+    assert _last(tmp_path).read_bytes() == before
+
+
 def test_fresh_start_in_a_run_folder_with_a_training_is_refused(preset, simulated_training_data, tmp_path, capsys):
     _trained_run(preset, simulated_training_data, capsys)
     before = _last(tmp_path).read_bytes()

@@ -74,6 +74,21 @@ def test_unlabelled_logs_are_refused_with_the_command_to_run(tmp_path, capsys, s
     assert not (tmp_path / "runs").exists()
 
 
+def test_a_folder_with_some_logs_unlabelled_is_refused(tmp_path, capsys, simulated_training_data):
+    data = simulated_training_data
+    assert main(["label", str(data / "train"), "--no-progress"]) == 0
+    log = next((data / "train").glob("*.h5"))
+    shutil.copy(log, data / "train" / "second.h5")
+    with h5py.File(data / "train" / "second.h5", "r+") as h5:     # the second log: never labelled
+        for key in h5:
+            for name in (schema.SSL_DYNAMIC, schema.SSL_CLUSTER):
+                if name in h5[key]:
+                    del h5[key][name]
+    rc = _train(tmp_path, data, "deltaflow-teflow-cpu-small")
+    err = capsys.readouterr().err
+    assert rc == 1 and "1 of its 2 logs have no self-supervision labels (second)" in err and "deltaflow label" in err
+
+
 def test_the_self_supervised_dataset_reads_no_ground_truth(simulated_training_data):
     from deltaflow.data.dataset import SceneFlowDataset, collate
     from deltaflow.data.h5io import LogReader

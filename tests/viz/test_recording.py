@@ -52,6 +52,7 @@ def test_animation_gif(flows, tmp_path, capsys):
     (["view", "{flows}", "-o", "{tmp}/s.txt"], ["ends in .rrd"]),
     (["view", "{flows}", "--video", "{tmp}/a.avi"], [".gif or an .mp4"]),
     (["view", "{data_log}", "-o", "{tmp}/s.rrd"], ["not a predictions file"]),
+    (["view", "{text}", "-o", "{tmp}/s.rrd"], ["not an HDF5 file", "give the FLOWS.h5"]),
     (["view", "{flows}", "--data", "{tmp}", "--video", "{tmp}/a.gif"], ["no .h5"]),
 ])
 def test_slips(flows, tmp_path, capsys, argv, words):
@@ -59,9 +60,20 @@ def test_slips(flows, tmp_path, capsys, argv, words):
     log = next(data.glob("*.h5"))
     other = tmp_path / "other"
     other.mkdir()
-    argv = [a.format(flows=path, tmp=other if "--data" in argv else tmp_path, data_log=log) for a in argv]
+    text = tmp_path / "notes.h5"
+    text.write_text("not hdf5\n")
+    argv = [a.format(flows=path, tmp=other if "--data" in argv else tmp_path, data_log=log, text=text) for a in argv]
     rc = main(argv)
     err = capsys.readouterr().err.strip()
     assert rc in (1, 2) and "Traceback" not in err and len(err.splitlines()) == 1, err
     assert all(w in err for w in words), err
     assert not list(tmp_path.glob("*.rrd")) and not list(tmp_path.glob("*.gif"))
+
+
+def test_a_data_folder_that_is_gone_asks_for_data(flows, tmp_path, capsys):
+    data, path = flows
+    data.rename(data.with_name("moved"))
+    rc = main(["view", str(path), "-o", str(tmp_path / "s.rrd")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and len(err.splitlines()) == 1 and f"predicted from {data}, which is gone: pass --data" in err, err
+    assert not (tmp_path / "s.rrd").exists()

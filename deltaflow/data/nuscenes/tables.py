@@ -20,6 +20,10 @@ from deltaflow.geometry import quat_to_rotation, se3_from_rt
 
 CHANNEL = "LIDAR_TOP"
 PCD_COLUMNS = 5   # x, y, z, intensity, ring index (float32)
+# A LIDAR_TOP sweep is a full turn: a file cut at a whole record still holds only its first firings,
+# over a narrow sector. Coverage is counted in 10° sectors.
+AZIMUTH_SECTORS = 36
+MIN_SECTORS = 27   # three quarters of the turn
 
 # table → fields this reader uses (the devkit needs all 13 tables to load, so all must exist).
 FIELDS: dict[str, tuple[str, ...]] = {
@@ -222,4 +226,9 @@ def read_pcd_bin(path: str | Path) -> np.ndarray:
     if not np.isfinite(rows[:, :3]).all():
         bad = int((~np.isfinite(rows[:, :3])).any(axis=1).sum())
         raise NuScenesError(f"{path}: {bad} of {len(rows)} points have NaN/Inf coordinates")
+    azimuth = np.arctan2(rows[:, 1], rows[:, 0])
+    sectors = np.unique(np.floor((azimuth + np.pi) / (2 * np.pi) * AZIMUTH_SECTORS).astype(int) % AZIMUTH_SECTORS)
+    if len(sectors) < MIN_SECTORS:
+        raise NuScenesError(f"{path}: its {len(rows):,} points cover {len(sectors) * 360 // AZIMUTH_SECTORS}° of the "
+                            f"360° turn of a LIDAR_TOP sweep: a truncated file?")
     return rows

@@ -88,6 +88,19 @@ def test_truncated_pcd_bin(source, tmp_path, capsys):
     assert f"{victim}: {len(data) - 7} bytes is not a whole number of 5-float32 records" in out
 
 
+def test_pcd_bin_cut_at_a_whole_record(source, tmp_path, capsys):
+    """Cut after 50 points: a whole number of records, but only the sweep's first firings."""
+    root = copy_root(source, tmp_path / "root")
+    victim = sorted((root / "samples" / "LIDAR_TOP").iterdir())[0]
+    data = victim.read_bytes()
+    victim.unlink()
+    victim.write_bytes(data[:50 * 20])
+    code, out, _ = run(capsys, root, tmp_path / "out", "--version", "v1.0-mini", "--split",
+                       "train" if "sim-0000" in victim.name else "val")
+    assert code == 1
+    assert f"{victim}: its 50 points cover " in out and "of the 360° turn of a LIDAR_TOP sweep: a truncated file?" in out
+
+
 def test_unknown_category(source, tmp_path, capsys):
     root = copy_root(source, tmp_path / "root")
     path = root / "v1.0-mini" / "category.json"
