@@ -332,7 +332,7 @@ def _likely_cause(result: PoseCheck, poses: np.ndarray, rels: dict, scan) -> str
 
     def fits(motion: Callable[[int], np.ndarray]) -> bool:
         res = [_residual(scan(i), scan(i + 1), motion(i)) for i in keys]
-        return _median(res) <= icp + max(TOLERANCE[0], TOLERANCE[1] * icp)
+        return _median(res) <= icp + _margin(TOLERANCE, icp)
 
     cam = inverse_se3(VELO_TO_CAM)
     candidates = [

@@ -57,8 +57,7 @@ def resolve_model(name: str | None):
     if name is None or _key(name) == "HDL64E":
         return None
     by_key = {_key(k): m for k, m in vd.Model.__members__.items()}
-    aliases = {"PUCKHIRES": "PUCKHIRES", "VLP16HIRES": "PUCKHIRES", "VLP16LITE": "PUCKLITE", "VLP32": "VLP32C",
-               "HDL32": "HDL32E", "VLS128": "VLS128", "ALPHAPRIME": "ALPHAPRIME"}
+    aliases = {"VLP16HIRES": "PUCKHIRES", "VLP16LITE": "PUCKLITE", "VLP32": "VLP32C", "HDL32": "HDL32E"}
     key = aliases.get(_key(name), _key(name))
     if key not in by_key:
         raise VelodyneDataError(f"unknown Velodyne model {name!r}; one of: VLP-16, Puck-Hi-Res, Puck-Lite, VLP-32A, "
