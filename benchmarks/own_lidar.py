@@ -105,7 +105,7 @@ def main() -> int:
     import torch
 
     from deltaflow.data.rosbag import preprocess_rosbag
-    from deltaflow.models.sequence import predict_logs
+    from deltaflow.inference.sequence import predict_logs
     from deltaflow.sim.rosbag_writer import LIDAR_TOPIC, ODOM_TOPIC, write_log_as_bag
     from deltaflow.train.config import load_run_config
     from deltaflow.train.run import train

@@ -39,6 +39,7 @@ def kitti(out: Path, sequences: int, frames: int, seed: int, model: str | None) 
     from deltaflow.data.folder import preprocess_folder
     from deltaflow.data.kitti import preprocess_kitti
     from deltaflow.metrics.evaluate import evaluate_logs
+    from deltaflow.models import ModelSpec
     from deltaflow.sim.kitti_writer import simulate_kitti
 
     seqs = simulate_kitti(out / "sequences", sequences, frames, seed=seed, progress=False)
@@ -52,7 +53,7 @@ def kitti(out: Path, sequences: int, frames: int, seed: int, model: str | None) 
     print(f"  cam0 poses through preprocess folder: {bad}")
     scores = {}
     for name, source in (("ego-motion", "ego-motion"), *((("model", model),) if model else ())):
-        res = evaluate_logs(out / "h5", model=source, index="flow")
+        res = evaluate_logs(out / "h5", model=ModelSpec(source), index="flow")
         m = res["moving"]
         scores[name] = {k: m[k] for k in ("IoU", "precision", "recall", "static_EPE", "moving_points", "static_points")}
         scores[name]["threeway_BS"] = res["threeway"]["BS"]

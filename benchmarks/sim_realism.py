@@ -96,12 +96,12 @@ def sweep_stats(points: np.ndarray, laser: np.ndarray, ground: np.ndarray, rng: 
 
 
 def log_stats(log_dir: Path, max_sweeps: int, rng: np.random.Generator) -> list[dict]:
-    from deltaflow.data.av2.ground import GroundHeightMap
+    from deltaflow.data.ground.raster import HeightRaster
     from deltaflow.data.av2.log import AV2Log
     from deltaflow.geometry import transform_points
 
     log = AV2Log(log_dir, allow_missing_annotations=True)
-    gmap = GroundHeightMap.from_map_dir(log_dir / "map", log_dir.name)
+    gmap = HeightRaster.from_av2_map_dir(log_dir / "map", log_dir.name)
     out = []
     stamps = log.lidar_timestamps
     for ts in stamps[:: max(1, len(stamps) // max_sweeps)][:max_sweeps]:

@@ -1,6 +1,6 @@
 """Train the CPU preset on simulated logs and score it on held-out simulated logs.
 
-    python benchmarks/train_synthetic.py [--seed S] [--minutes M] [--out DIR]
+    python benchmarks/train_synthetic.py [--seed S] [--minutes M] [--out DIR] [--frames 2 3 5 8]
 
 1. simulates ``--train-logs`` training logs of ``--frames-per-log`` sweeps (seed S) and
    ``--heldout-logs`` held-out logs of ``--heldout-frames`` sweeps (seed S + 1000) with deltaflow.sim,
@@ -8,7 +8,8 @@
 2. trains deltaflow-cpu-small three times, in turn, each in its own process so its peak memory is
    its own: ΔFlow 5 frames, ΔFlow 2 frames, ΔFlow 5 frames with the DeFlow loss only. All three train
    the same number of steps (a fair comparison), set from measured step times so that together they
-   fit in M minutes; the cosine schedule spans those steps;
+   fit in M minutes; the cosine schedule spans those steps (``--frames 2 3 5 8``: ΔFlow at each of these
+   frame counts instead, the frame-count curve);
 3. scores ego-motion flow and the three models on the held-out logs with SceneFlowEvaluator
    (official three-way EPE and Mean Dynamic normalized EPE);
 4. prints step time and peak memory per preset (``--profile-presets``, a few steps each), then the
@@ -19,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import resource
 import subprocess
 import sys
@@ -37,6 +39,7 @@ VARIANTS = {
     "deltaflow_2f": ["model.num_frames=2"],
     "deltaflow_5f_deflow_loss": ["model.num_frames=5", "train.loss.name=deflow"],
 }
+FRAME_VARIANT = re.compile(r"frames_deltaflow_(\d+)f")   # --frames: ΔFlow at N frames, the full loss
 PRESET = "deltaflow-cpu-small"
 CALIBRATION_ROUNDS = 2
 
@@ -113,8 +116,13 @@ def training_loader(cfg, data_dir: Path, seed: int) -> torch.utils.data.DataLoad
                                        generator=torch.Generator().manual_seed(seed))
 
 
+def variant_overrides(name: str) -> list[str]:
+    m = FRAME_VARIANT.fullmatch(name)
+    return [f"model.num_frames={int(m.group(1))}"] if m else VARIANTS[name]
+
+
 def _variant_config(name: str, out: Path, seed: int, extra: list[str] | None = None):
-    return run_config(VARIANTS[name] + ["data.val=null", f"train.seed={seed}", f"train.output_dir={out / 'runs'}",
+    return run_config(variant_overrides(name) + ["data.val=null", f"train.seed={seed}", f"train.output_dir={out / 'runs'}",
                                         f"train.run_name={name}", "train.progress_bar=false",
                                         "train.max_epochs=1000", *(extra or [])])
 
@@ -184,45 +192,89 @@ def ego_prediction(batch):
                           in_range=torch.zeros(len(p), dtype=torch.bool), num_delta_voxels=0)
 
 
-def evaluate(out: Path, name: str | None, max_frames: int) -> dict:
+def score_frames(out: Path, name: str | None, max_frames: int, split: str = "heldout") -> tuple[list, list[str]]:
+    """One SceneFlowEvaluator per held-out frame (``max_frames`` spread evenly over the split) for the
+    weights ``out/<name>.pt`` (None: ego-motion flow), and each frame's log. Per frame, so that two
+    models are compared on the same frames and resampled together (:func:`paired_bootstrap`)."""
     from deltaflow.data.dataset import SceneFlowDataset, collate
     from deltaflow.metrics import SceneFlowEvaluator
-    from deltaflow.models.registry import build_config, build_model
 
     model, num_frames = None, 2
     if name is not None:
-        saved = torch.load(out / f"{name}.pt", weights_only=False)
-        model = build_model(build_config(saved["config"]["model"]))
-        model.load_state_dict(saved["state_dict"])
-        model.eval()
+        model = load_weights(out / f"{name}.pt")
         num_frames = model.config.num_frames
-    ds = SceneFlowDataset(out / "h5" / "heldout", num_frames, index="flow")
+    ds = SceneFlowDataset(out / "h5" / split, num_frames, index="flow")
     picks = np.unique(np.linspace(0, len(ds) - 1, min(max_frames, len(ds))).round().astype(int))
-    ev = SceneFlowEvaluator()
-    per_log: dict[int, SceneFlowEvaluator] = {}   # each held-out log on its own: how much the set matters
-    t = time.time()
+    evs, logs = [], []
     with torch.no_grad():
         for i in picks:
             batch = collate([ds[int(i)]])
             pred = ego_prediction(batch) if model is None else model(batch.frames)
+            ev = SceneFlowEvaluator()
             ev.add_batch(pred, batch)
-            per_log.setdefault(ds.entries[int(i)][0], SceneFlowEvaluator()).add_batch(pred, batch)
-    res = ev.compute()
+            evs.append(ev)
+            logs.append(ds.frame_index.logs[ds.entries[int(i)][0]].path.stem)
+    return evs, logs
+
+
+def load_weights(path: Path):
+    from deltaflow.models.registry import build_config, build_model
+
+    saved = torch.load(path, weights_only=False)
+    model = build_model(build_config(saved["config"]["model"]))
+    model.load_state_dict(saved["state_dict"])
+    return model.eval()
+
+
+def merged(evs):
+    from deltaflow.metrics import SceneFlowEvaluator
+
+    total = SceneFlowEvaluator()
+    for e in evs:
+        total.merge(e)
+    return total
+
+
+def dynamic_mean(evs) -> float:
+    return float(merged(evs).compute()["bucketed"]["dynamic"]["mean"])
+
+
+def paired_bootstrap(ev_a: list, ev_b: list, rounds: int = 1000, seed: int = 0) -> list[float]:
+    """5th and 95th percentiles of Mean Dynamic B / A − 1 over the frames resampled with replacement (the
+    same frames for both): how far the choice of held-out frames alone moves the comparison."""
+    rng = np.random.default_rng(seed)
+    n = len(ev_a)
+    ratios = []
+    for _ in range(rounds):
+        idx = rng.integers(0, n, n)
+        ratios.append(dynamic_mean([ev_b[i] for i in idx]) / dynamic_mean([ev_a[i] for i in idx]) - 1.0)
+    return [float(v) for v in np.percentile(ratios, [5, 95])]
+
+
+def summarise(evs: list, logs: list[str], seconds: float) -> dict:
+    res = merged(evs).compute()
     dyn = res["bucketed"]["dynamic"]
-    logs = {ds.frame_index.logs[li].path.stem: e.compute()["bucketed"]["dynamic"]["mean"]
-            for li, e in sorted(per_log.items())}
+    per_log = {lg: dynamic_mean([e for e, g in zip(evs, logs) if g == lg]) for lg in sorted(set(logs))}
     return {"threeway_mean": res["threeway"]["mean"], "dynamic_mean": dyn["mean"],
             "dynamic": {k: v for k, v in dyn.items() if k != "mean"},
             "threeway": {k: res["threeway"][k] for k in ("FD", "FS", "BS")},
-            "dynamic_mean_per_log": logs, "frames": int(ev.num_frames), "eval_s": time.time() - t}
+            "dynamic_mean_per_log": per_log, "frames": len(evs), "eval_s": seconds}
+
+
+def evaluate(out: Path, name: str | None, max_frames: int) -> dict:
+    t = time.time()
+    evs, logs = score_frames(out, name, max_frames)
+    return summarise(evs, logs, time.time() - t)
 
 
 def train_and_score(names: list[str], args, out: Path, run_child_fn, min_steps: int,
-                    name_width: int, budget_share: float = 1.0) -> tuple[int, dict, dict]:
+                    name_width: int, budget_share: float = 1.0,
+                    comparisons: list[tuple[str, str]] = ()) -> tuple[int, dict, dict]:
     """Calibrate each variant's step time in a child, train them all the same number of steps (from
     ``args.steps``, else fitted to ``budget_share`` of ``args.minutes`` together), then score ego-motion
-    flow and each trained variant on the held-out logs. ``run_child_fn(extra, args, timeout)`` runs the
-    calling benchmark's children. Returns (steps, training results by name, scores by name)."""
+    flow and each trained variant on the held-out logs, and each pair (A, B) of ``comparisons`` on the
+    same frames with a paired bootstrap. ``run_child_fn(extra, args, timeout)`` runs the calling
+    benchmark's children. Returns (steps, training results by name, scores by name)."""
     # Two rounds, interleaved (A B C A B C), each variant's faster median kept: on a shared host a burst of
     # load during one child's few timed steps overstated its step time by 35–60 % and left a third of the
     # budget unused; a burst rarely hits the same variant in both rounds.
@@ -252,10 +304,11 @@ def train_and_score(names: list[str], args, out: Path, run_child_fn, min_steps: 
             print(f"[{name}] {res['steps']} steps in {res['train_s']:.0f} s ({res['step_s_mean']:.2f} s/step), "
                   f"peak RSS {res['peak_rss_mib']:.0f} MiB, last loss {res['final_loss']:.4f}", flush=True)
 
-    results = {"ego_motion": evaluate(out, None, args.eval_frames)}
-    for name in names:
-        if training.get(name):
-            results[name] = evaluate(out, name, args.eval_frames)
+    frames, results = {}, {}
+    for name in [None, *(n for n in names if training.get(n))]:
+        t = time.time()
+        frames[name] = score_frames(out, name, args.eval_frames)
+        results[name or "ego_motion"] = summarise(*frames[name], time.time() - t)
     for name, r in results.items():
         d = r["dynamic"]
         print(f"[eval] {name:{name_width}s} three-way {r['threeway_mean']:.4f} m  dynamic mean {r['dynamic_mean']:.4f}  "
@@ -264,6 +317,13 @@ def train_and_score(names: list[str], args, out: Path, run_child_fn, min_steps: 
         if len(r["dynamic_mean_per_log"]) > 1:
             per = " ".join(f"{v:.3f}" for v in r["dynamic_mean_per_log"].values())
             print(f"[eval] {'':{name_width}s} dynamic mean per held-out log: {per}", flush=True)
+    for a, b in comparisons:
+        if a in frames and b in frames:
+            ratio = results[b]["dynamic_mean"] / results[a]["dynamic_mean"] - 1.0
+            lo, hi = paired_bootstrap(frames[a][0], frames[b][0])
+            results[b][f"vs_{a}"] = {"dynamic_mean_change": ratio, "bootstrap_90": [lo, hi]}
+            print(f"[eval] {b} vs {a}: Mean Dynamic {100 * ratio:+.1f} % (90 % of frame resamplings "
+                  f"{100 * lo:+.1f} … {100 * hi:+.1f} %)", flush=True)
     return steps, training, results
 
 
@@ -310,12 +370,18 @@ def main() -> int:
     # Many short logs: with 4 logs × 40 sweeps the model overfit (train 0.18 vs held-out 0.42 Mean Dynamic).
     ap.add_argument("--train-logs", type=int, default=32)
     ap.add_argument("--frames-per-log", type=int, default=30, help="sweeps per training log")
-    ap.add_argument("--heldout-logs", type=int, default=2)
+    # 8 held-out logs, 160 frames scored: with 2 logs × 40 frames the same two weights measured ΔFlow-5
+    # 4.8 % better than ΔFlow-2 where 8 logs said 11.9 % (frame resamplings: 8.4–14.5 %), and single logs
+    # ranged from −19.7 % to +11.8 % (issue #36): a pair of logs can show either order.
+    ap.add_argument("--heldout-logs", type=int, default=8)
     ap.add_argument("--heldout-frames", type=int, default=40, help="sweeps per held-out log")
     ap.add_argument("--sim-preset", default="av2")
+    ap.add_argument("--frames", type=int, nargs="+", default=None,
+                    help="instead of the three variants: ΔFlow at each of these frame counts (full loss), e.g. "
+                         "--frames 2 3 5 8 — the frame-count curve at equal steps")
     ap.add_argument("--steps", type=int, default=0,
                     help="steps per variant (default: as many as fit in --minutes at the measured speed)")
-    ap.add_argument("--eval-frames", type=int, default=40, help="held-out frames scored per variant")
+    ap.add_argument("--eval-frames", type=int, default=160, help="held-out frames scored per variant")
     ap.add_argument("--profile-presets", nargs="*", default=["deltaflow-cpu-small"],
                     help="presets whose training step time / peak memory are measured")
     ap.add_argument("--profile-steps", type=int, default=2)
@@ -342,8 +408,13 @@ def main() -> int:
     # Every variant trains the same number of steps (a fair comparison of frames and losses); the
     # count is set from measured step times so that all three fit in the budget.
     # 85 % of the budget to training, as when the README's figures of this benchmark were measured
-    steps, training, results = train_and_score(list(VARIANTS), args, out, run_child, min_steps=10, name_width=26,
-                                               budget_share=0.85)
+    if args.frames and (min(args.frames) < 2 or len(set(args.frames)) != len(args.frames)):
+        ap.error("--frames: distinct frame counts of at least 2, e.g. --frames 2 3 5 8")
+    names = [f"frames_deltaflow_{n}f" for n in args.frames] if args.frames else list(VARIANTS)
+    comparisons = ([(f"frames_deltaflow_{a}f", f"frames_deltaflow_{b}f") for a, b in zip(args.frames, args.frames[1:])]
+                   if args.frames else [("deltaflow_2f", "deltaflow_5f"), ("deltaflow_5f_deflow_loss", "deltaflow_5f")])
+    steps, training, results = train_and_score(names, args, out, run_child, min_steps=10, name_width=26,
+                                               budget_share=0.85, comparisons=comparisons)
 
     profiles = []
     for preset in args.profile_presets:
@@ -354,7 +425,7 @@ def main() -> int:
                   f"(median of {res['steps_timed']}), peak RSS {res['peak_rss_mib']:.0f} MiB, "
                   f"{res['parameters']:,} parameters, {res['device']}", flush=True)
 
-    summary = {name: {"threeway_mean": r["threeway_mean"], "dynamic_mean": r["dynamic_mean"], "dynamic": r["dynamic"]}
+    summary = {name: {k: v for k, v in r.items() if k in ("threeway_mean", "dynamic_mean", "dynamic") or k.startswith("vs_")}
                for name, r in results.items()}
     summary["training"] = training
     summary["profiles"] = profiles

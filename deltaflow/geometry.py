@@ -17,6 +17,7 @@ ArrayOrTensor = Any
 
 # How ego motion is applied to points: exact (float64 arithmetic, float32 result) or the reference's
 # (OpenSceneFlow ``cal_pose0to1`` + ``wrap_batch_pcs``: transform rounded to float32, applied in float32).
+# Validated once, by the model config's ``ego_precision`` field; the helpers here take it as given.
 EgoPrecision = Literal["float64", "reference"]
 EGO_PRECISIONS: tuple[str, ...] = ("float64", "reference")
 
@@ -146,9 +147,7 @@ def relative_poses(world_SE3_ego, precision: EgoPrecision = "float64"):
     import torch
 
     poses = world_SE3_ego.to(torch.float64)
-    if precision == "float64":
-        rel = torch.linalg.inv(poses[:, -1])[:, None] @ poses
-    elif precision == "reference":
+    if precision == "reference":
         rel = torch.empty_like(poses)
         for b in range(poses.shape[0]):
             R, t = poses[b, -1, :3, :3], poses[b, -1, :3, 3]
@@ -158,7 +157,7 @@ def relative_poses(world_SE3_ego, precision: EgoPrecision = "float64"):
             for f in range(poses.shape[1]):
                 rel[b, f] = (inv @ poses[b, f]).to(torch.float32).to(torch.float64)
     else:
-        raise ValueError(f"ego precision must be one of {EGO_PRECISIONS}, got {precision!r}")
+        rel = torch.linalg.inv(poses[:, -1])[:, None] @ poses
     rel[:, -1] = torch.eye(4, dtype=torch.float64, device=rel.device)
     return rel
 
@@ -175,20 +174,19 @@ def transform_by_sample(points, offsets, T, displacement: bool = False, precisio
     CPUs does not fuse: up to ~45 % of the points differ in their last bit)."""
     import torch
 
-    if precision not in EGO_PRECISIONS:
-        raise ValueError(f"ego precision must be one of {EGO_PRECISIONS}, got {precision!r}")
     out = torch.empty_like(points, dtype=torch.float32)
     bounds = offsets.tolist()
-    dtype = torch.float64 if precision == "float64" else torch.float32
+    reference = precision == "reference"
+    dtype = torch.float32 if reference else torch.float64
     for b in range(len(bounds) - 1):  # one GEMM per sample, no per-point matrices
         lo, hi = bounds[b], bounds[b + 1]
         if hi > lo:
             p = points[lo:hi].to(dtype)
             Tb = T[b].to(dtype)
-            if precision == "float64":
-                q = torch.matmul(p, Tb[:3, :3].T).add_(Tb[:3, 3])  # same bits as addmm, twice as fast on CPU
-            else:
+            if reference:
                 q = _reference_rotate(p, Tb[:3, :3]).add_(Tb[:3, 3])
+            else:
+                q = torch.matmul(p, Tb[:3, :3].T).add_(Tb[:3, 3])  # same bits as addmm, twice as fast on CPU
             out[lo:hi] = q.sub_(p) if displacement else q
     return out
 

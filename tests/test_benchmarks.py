@@ -79,3 +79,45 @@ def test_against_ratio_is_of_the_best_rounds_with_the_rounds_own_ratios_beside()
     assert r["ratio_median"] == 0.5                    # rounds: 0.5, 1.0, 0.5
     assert r["ratio_range"] == [0.5, 1.0]
     assert (r["old_s"], r["new_s"]) == (2.0, 1.0)      # medians
+
+
+def _frame_evaluator(error_m: float, speed_m: float = 1.0):
+    """One frame of 200 CAR points moving ``speed_m`` per frame (no ego motion), predicted with an error of
+    ``error_m`` along y."""
+    import numpy as np
+
+    from deltaflow.categories import CATEGORY_TO_INDEX
+    from deltaflow.metrics import SceneFlowEvaluator
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-10, 10, (200, 3)).astype(np.float32)
+    gt = np.tile(np.float32([speed_m, 0.0, 0.0]), (200, 1))
+    pred = gt + np.float32([0.0, error_m, 0.0])
+    ev = SceneFlowEvaluator()
+    ev.add_frame(pts, pred, gt, np.eye(4), np.full(200, CATEGORY_TO_INDEX["REGULAR_VEHICLE"], np.uint8),
+                 np.ones(200, bool))
+    return ev
+
+
+def test_paired_bootstrap_resamples_the_same_frames_for_both_models():
+    """B halves A's error on every frame: every resampling of frames gives B / A − 1 = −50 %, however
+    different the frames are; and the scoring helpers agree with one evaluator over all frames."""
+    import train_synthetic
+
+    errors = [0.1, 0.2, 0.4, 0.8]
+    ev_a = [_frame_evaluator(e) for e in errors]
+    ev_b = [_frame_evaluator(e / 2) for e in errors]
+    lo, hi = train_synthetic.paired_bootstrap(ev_a, ev_b, rounds=50)
+    assert abs(lo + 0.5) < 1e-6 and abs(hi + 0.5) < 1e-6
+    # Mean Dynamic of one class = its mean EPE / mean speed: (0.1 + 0.2 + 0.4 + 0.8) / 4 / 1.0
+    assert abs(train_synthetic.dynamic_mean(ev_a) - 0.375) < 1e-6
+    summary = train_synthetic.summarise(ev_a, ["log0", "log0", "log1", "log1"], 0.0)
+    assert summary["frames"] == 4 and abs(summary["dynamic_mean_per_log"]["log1"] - 0.6) < 1e-6
+
+
+def test_frame_count_variants_set_num_frames_and_keep_the_named_ones():
+    import train_synthetic
+
+    assert train_synthetic.variant_overrides("frames_deltaflow_8f") == ["model.num_frames=8"]
+    assert train_synthetic.variant_overrides("deltaflow_5f_deflow_loss") == ["model.num_frames=5",
+                                                                             "train.loss.name=deflow"]

@@ -24,7 +24,6 @@ def register(sub) -> None:
     p.add_argument("--preset", default="deltaflow-cpu-small", help="training preset (default deltaflow-cpu-small)")
     p.add_argument("--steps", type=int, default=600, help="optimiser steps (default 600: about 4.5 minutes on 2 idle cores, 0.43 s per step on ≈100k-point sweeps)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated world and of training (default 0)")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.set_defaults(func=run)
 
 
@@ -100,29 +99,12 @@ def run(args) -> int:
 
 def draw_picture(ckpt: Path, data_dir: Path, path: Path) -> Path:
     """GT, predicted and ego-motion residual flow of the middle labelled frame of the first held-out log."""
-    import numpy as np
-
     import deltaflow
     from deltaflow.data.dataset import SceneFlowDataset
-    from deltaflow.viz.bev import save_bev
+    from deltaflow.viz.bev import save_sample_bev
 
     model = deltaflow.load(ckpt, device="cpu")
     ds = SceneFlowDataset(data_dir, num_frames=model.num_frames, index="flow")
     if len(ds) == 0:
         raise ValueError(f"{data_dir}: no labelled frames to draw")
-    sample = ds[len(ds) // 2]
-    frames = [f.points for f in sample.frames]
-    poses = [f.pose for f in sample.frames]
-    ground = [f.ground_mask for f in sample.frames]
-    pred = model.predict(frames, poses, ground)
-    from deltaflow.geometry import ego_flow, relative_pose
-
-    ego = ego_flow(relative_pose(poses[-1], poses[-2]), frames[-2].astype(np.float64)).astype(np.float32)
-    keep = ~ground[-2]
-    pts = frames[-2][keep]
-    gt_res = (sample.labels.flow_total - ego)[keep]
-    pred_res = (pred - ego)[keep]
-    epe = np.linalg.norm(pred_res - gt_res, axis=1)
-    return save_bev(path, pts, {"ground truth (ego motion removed)": gt_res, "ΔFlow prediction": pred_res},
-                    title=f"{sample.log_id}  frame {sample.frames[-2].timestamp}  — mean EPE {epe.mean():.3f} m "
-                          f"on {len(pts)} non-ground points")
+    return save_sample_bev(path, model, ds[len(ds) // 2])

@@ -15,7 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from deltaflow.cli.model_options import add_model_options, load_model
+from deltaflow.cli.model_options import add_model_options, model_spec
 
 
 def positive_int(text: str) -> int:
@@ -39,13 +39,12 @@ def add_source_options(p) -> None:
     p.add_argument("--flow-convention", choices=("with_ego", "ego_removed"), default="with_ego",
                    help="what the stored predictions hold: total flow (default, like 'flow') or ego-removed")
     add_model_options(p)
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
 
 
 def source_kwargs(args) -> dict:
     """The prediction source of parsed options, as the evaluate/submission functions take it."""
-    return dict(predictions=args.predictions, model=args.model, flow_convention=args.flow_convention,
-                ego_precision=args.ego_precision, load=lambda source: load_model(args, source))
+    return dict(predictions=args.predictions, model=None if args.model is None else model_spec(args, args.model),
+                flow_convention=args.flow_convention)
 
 
 class _Moved(argparse.Action):

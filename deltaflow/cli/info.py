@@ -13,7 +13,6 @@ def register(sub) -> None:
     p = sub.add_parser("info", help="show version, sparse-conv backend, device, presets and their weights")
     p.add_argument("--model", default=None, metavar="CKPT",
                    help="also load this checkpoint and show where its weights came from and its reference quirks")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.set_defaults(func=run)
 
 
@@ -23,7 +22,7 @@ def run(args) -> int:
     import deltaflow
     from deltaflow.config import list_presets, load_preset_dict
     from deltaflow.models.api import default_device
-    from deltaflow.models.published import published_matches
+    from deltaflow.models.reference import published_matches
     from deltaflow.models.registry import build_config, model_names
     from deltaflow.ops.backend import backend_name, spconv_available
     from deltaflow.ops.backend.cpu_kernels import cpu_kernel_name

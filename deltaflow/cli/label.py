@@ -40,7 +40,6 @@ def register(subparsers) -> None:
     p.add_argument("--threads", type=int, default=0, help="DUFOMap threads (default 0 = all)")
     p.add_argument("--overwrite", action="store_true", help="label again logs that already have these labels")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.set_defaults(func=run)
 
 

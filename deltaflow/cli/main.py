@@ -21,15 +21,32 @@ COMMANDS = [
 ]
 
 
+DEBUG_HELP = "show tracebacks"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="deltaflow",
         description="Multi-frame LiDAR scene flow (ΔFlow and baselines): data, training, evaluation.",
     )
+    parser.add_argument("--debug", action="store_true", help=DEBUG_HELP)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"deltaflow.cli.{name}").register(sub)
+    accept_debug_everywhere(parser)
     return parser
+
+
+def accept_debug_everywhere(parser: argparse.ArgumentParser) -> None:
+    """``--debug`` is the root parser's option (``deltaflow --debug COMMAND``); every command parser, at any
+    depth, accepts it too where users put it (``deltaflow COMMAND … --debug``). It is declared here only: a
+    command parser's copy has no default, so it never resets the root's ``--debug`` to False."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in set(action.choices.values()):
+                if "--debug" not in child._option_string_actions:
+                    child.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=DEBUG_HELP)
+                accept_debug_everywhere(child)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,5 +1,6 @@
-"""Options shared by the commands that load a model (``predict``, ``eval``): device and ego precision,
-and the one place that loads it and prints where its weights came from."""
+"""Options shared by the commands that load a model (``predict``, ``eval``, ``submit``): device, ego precision
+and thread policy, and the one place that turns them into a model (a ``ModelSpec``, loaded when the command
+needs it) and prints where its weights came from."""
 from __future__ import annotations
 
 from deltaflow.geometry import EGO_PRECISIONS
@@ -23,15 +24,23 @@ def model_overrides(args, **more) -> dict:
     return out
 
 
+def model_spec(args, source, **overrides):
+    """The command's model as a ``deltaflow.ModelSpec``: its options; loading it sets the command's thread
+    policy and prints the weights' provenance."""
+    from deltaflow.models.api import ModelSpec
+
+    def loaded(model) -> None:
+        from deltaflow.ops.threads import set_thread_policy
+
+        set_thread_policy(args.thread_policy)   # this command's process only
+        if model.weights is not None:
+            print(model.weights.report())
+        else:
+            print(f"weights: none ({source} is a preset: random initialisation)")
+
+    return ModelSpec(source, device=args.device, overrides=model_overrides(args, **overrides), on_load=loaded)
+
+
 def load_model(args, source, **overrides):
     """``deltaflow.load(source)`` with the command's options; prints the weights' provenance."""
-    import deltaflow
-    from deltaflow.ops.threads import set_thread_policy
-
-    set_thread_policy(args.thread_policy)   # this command's process only
-    model = deltaflow.load(source, device=args.device, **model_overrides(args, **overrides))
-    if model.weights is not None:
-        print(model.weights.report())
-    else:
-        print(f"weights: none ({source} is a preset: random initialisation)")
-    return model
+    return model_spec(args, source, **overrides).load()

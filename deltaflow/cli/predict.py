@@ -6,18 +6,18 @@
 One sample: an ``.npz`` holding ``frame0`` … ``frame{F-1}`` ((N_i, 3) points oldest → newest, each in its
 own ego frame), ``pose0`` … (4×4 ego→world) and optionally ``ground0`` … ((N_i,) bool); output an ``.npy``
 (N_{F−2}, 3) float32 total flow of ``frame{F-2}`` in metres per frame. A folder: a FLOWS.h5 that
-``deltaflow eval DATA --predictions flows.h5`` and ``deltaflow submit`` read (deltaflow/models/sequence.py);
+``deltaflow eval DATA --predictions flows.h5`` and ``deltaflow submit`` read (deltaflow/inference/sequence.py);
 resumable. Both are written atomically.
 """
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
 
 from deltaflow.atomic_write import atomic_path
 from deltaflow.cli.model_options import add_model_options, load_model
+from deltaflow.data.sample_file import read_sample_npz
 
 
 def register(sub) -> None:
@@ -32,35 +32,7 @@ def register(sub) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_model_options(p)
     p.add_argument("--num-frames", type=int, default=None, help="override the model's num_frames")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.set_defaults(func=run)
-
-
-def read_sample_npz(path: Path):
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such file")
-    try:
-        data = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as err:   # not a zip, truncated, or a pickle
-        raise ValueError(f"{path}: not a readable .npz of frame0…, pose0… arrays ({err})") from None
-    if not hasattr(data, "files"):
-        raise ValueError(f"{path}: a single .npy array, not an .npz of frame0…, pose0… arrays")
-    with data:
-        idx = sorted(int(m.group(1)) for k in data.files if (m := re.fullmatch(r"frame(\d+)", k)))
-        if not idx:
-            raise ValueError(f"{path}: no frame0, frame1, … arrays")
-        if idx != list(range(len(idx))):
-            raise ValueError(f"{path}: frames must be numbered 0..{len(idx) - 1} without gaps, got {idx}")
-        missing = [f"pose{i}" for i in idx if f"pose{i}" not in data.files]
-        if missing:
-            raise ValueError(f"{path}: missing {', '.join(missing)}")
-        try:
-            frames = [data[f"frame{i}"] for i in idx]
-            poses = [data[f"pose{i}"] for i in idx]
-            ground = [data[f"ground{i}"] for i in idx] if all(f"ground{i}" in data.files for i in idx) else None
-        except (OSError, ValueError, EOFError) as err:   # a corrupt member (CRC, truncation, object array)
-            raise ValueError(f"{path}: unreadable array ({err})") from None
-    return frames, poses, ground
 
 
 def run(args) -> int:
@@ -90,7 +62,7 @@ def run(args) -> int:
 
 
 def run_sequence(args, data: Path) -> int:
-    from deltaflow.models.sequence import predict_logs
+    from deltaflow.inference.sequence import predict_logs
 
     if args.batch_size < 1:
         raise ValueError(f"--batch-size must be ≥ 1, got {args.batch_size}")

@@ -6,7 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
-from deltaflow.data.ground_fit import GROUND_METHODS
+from deltaflow.data.ground import GROUND_METHODS
 
 CHECKS_HELP = """\
 checks (every error is one line naming the file, the frame and the field; a log that fails leaves no
@@ -189,7 +189,7 @@ def register(subparsers) -> None:
                    help="folder of AV2 log folders (<log_id>/sensors/lidar/…), e.g. .../sensor/val")
     a.add_argument("out_dir", type=Path, help="output folder: <log_id>.h5 per log and the index pickles")
     a.add_argument("--workers", type=int, default=1, help="processes (one log each)")
-    a.add_argument("--shard", default="0/1", help="i/n: process every n-th log from i (cluster array jobs)")
+    _add_shard(a)
     a.add_argument("--eval-masks", type=Path, default=None,
                    help="official mask folder <DIR>/<log_id>/<timestamp_ns>.feather (val/test eval frames)")
     a.add_argument("--allow-missing-annotations", action="store_true",
@@ -206,7 +206,6 @@ def register(subparsers) -> None:
     a.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
     a.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
     a.add_argument("--no-progress", action="store_true", help="no progress bars")
-    a.add_argument("--debug", action="store_true", help="show tracebacks")
     a.set_defaults(func=_run_av2)
 
     f = sub.add_parser("folder", help="a folder of per-frame point files + poses (.npy/.bin/.ply/.pcd)",
@@ -230,16 +229,13 @@ def register(subparsers) -> None:
     f.add_argument("--bin-layout", default=None, metavar="COLUMNS[:DTYPE]", help=BIN_LAYOUT_HELP)
     f.add_argument("--bin-columns", type=int, default=None, metavar="N",
                    help="shorthand for a layout of N float32 columns, x, y, z first (--bin-columns 4 = KITTI)")
-    f.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
-    f.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
-    f.add_argument("--no-progress", action="store_true", help="no progress bar")
-    f.add_argument("--debug", action="store_true", help="show tracebacks")
+    _add_run_options(f)
     f.set_defaults(func=_run_folder)
 
     k = sub.add_parser("kitti", help="KITTI odometry / SemanticKITTI sequences (velodyne/, calib.txt, poses, labels/)",
                        description=KITTI_DESCRIPTION, epilog=CHECKS_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     k.add_argument("seq", type=Path, help="a sequence folder (with velodyne/) or a folder of sequences")
-    k.add_argument("out", type=Path, help="output .h5 file (one sequence) or folder (<folder>/<seq>.h5)")
+    k.add_argument("out", help="output .h5 file (one sequence) or folder (<folder>/<seq>.h5; a name ending in / is a folder)")
     k.add_argument("--poses", type=Path, default=None, metavar="FILE",
                    help="cam0 poses file in KITTI's format (default SEQ/poses.txt or dataset/poses/SEQ.txt)")
     _add_odometry_and_ground(k, "estimate Velodyne poses from the scans with KISS-ICP instead (pip install kiss-icp)")
@@ -300,8 +296,8 @@ def register(subparsers) -> None:
     w.add_argument("--compression", choices=["gzip", "lzf"], default=None, help="HDF5 compression (default none)")
     w.add_argument("--overwrite", action="store_true", help="rewrite segments that are already complete")
     w.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
+    _add_shard(w)
     w.add_argument("--no-progress", action="store_true", help="no progress bars")
-    w.add_argument("--debug", action="store_true", help="show tracebacks")
     w.set_defaults(func=_run_waymo)
 
     from deltaflow.cli.preprocess_nuscenes import register_nuscenes
@@ -312,7 +308,8 @@ def register(subparsers) -> None:
 
 def _run_av2(args: argparse.Namespace) -> int:
     from deltaflow.data.av2.flow import GTOptions
-    from deltaflow.data.preprocess import parse_shard, preprocess_av2
+    from deltaflow.data.av2.preprocess import preprocess_av2
+    from deltaflow.data.ingest.driver import parse_shard
 
     options = GTOptions(
         arithmetic="float64" if args.float64_labels else "official",
@@ -332,6 +329,7 @@ def _run_av2(args: argparse.Namespace) -> int:
 
 
 def _run_waymo(args: argparse.Namespace) -> int:
+    from deltaflow.data.ingest.driver import parse_shard
     from deltaflow.data.waymo.convert import WaymoOptions
     from deltaflow.data.waymo.preprocess import preprocess_waymo
 
@@ -339,7 +337,8 @@ def _run_waymo(args: argparse.Namespace) -> int:
                            flow_from=args.flow_from)
     summary = preprocess_waymo(args.raw_dir, args.out_dir, workers=args.workers, options=options,
                                maps_dir=args.maps, overwrite=args.overwrite, progress=not args.no_progress,
-                               compression=args.compression, trust_poses=args.trust_poses)
+                               compression=args.compression, trust_poses=args.trust_poses,
+                               shard=parse_shard(args.shard))
     print(summary)
     if summary.ground:
         print(f"ground: {summary.ground}")
@@ -353,6 +352,8 @@ def _run_folder(args: argparse.Namespace) -> int:
         raise ValueError("give --bin-layout or --bin-columns, not both")
     layout = args.bin_layout if args.bin_layout is not None else args.bin_columns
     out = single_log_out(args.out, args.dir.resolve().name)
+    if not in_shard(args):
+        return 0
     s = preprocess_folder(args.dir, out, args.poses, args.frame_rate, args.ground, args.ground_threshold,
                           DEFAULT_BIN_LAYOUT if layout is None else layout, progress=not args.no_progress,
                           odometry=args.odometry, odometry_max_range_m=args.odometry_max_range,
@@ -363,11 +364,33 @@ def _run_folder(args: argparse.Namespace) -> int:
 
 def single_log_out(out: str, name: str) -> Path:
     """The .h5 path of a one-log reader's OUT: an existing folder, or a name ending in a slash (a folder
-    to create), gets ``<name>.h5`` inside; anything else is the file itself."""
+    to create), gets ``<name>.h5`` inside; a name with a suffix is the file itself; anything else (no
+    suffix, no such folder) is an error: it would be an HDF5 file without one."""
     path = Path(out)
     if path.is_dir() or out.endswith(("/", os.sep)):
         return path / f"{name}.h5"
+    if not path.suffix:
+        raise ValueError(f"{out}: no such folder, and no file suffix: give {out}.h5 for the file or {out}/ for "
+                         f"a folder to create")
     return path
+
+
+SHARD_HELP = ("i/n: process log k of the sorted log list when k mod n = i (cluster array jobs, e.g. SLURM's "
+              "$SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT); default 0/1, every log")
+
+
+def _add_shard(p) -> None:
+    p.add_argument("--shard", default="0/1", metavar="I/N", help=SHARD_HELP)
+
+
+def in_shard(args) -> bool:
+    """A one-log input is log 0 of its list: shard 0 of n writes it, the others say so and write nothing."""
+    from deltaflow.data.ingest.driver import parse_shard
+
+    i, n = parse_shard(args.shard)
+    if i != 0:
+        print(f"shard {i}/{n}: nothing to do (one log, which is shard 0/{n}'s)")
+    return i == 0
 
 
 def _add_odometry_and_ground(p, odometry_help: str) -> None:
@@ -383,9 +406,9 @@ def _add_odometry_and_ground(p, odometry_help: str) -> None:
 
 def _add_run_options(p) -> None:
     p.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
+    _add_shard(p)
     p.add_argument("--self-supervised", action="store_true", help=SELF_SUPERVISED_HELP)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
 
 
 def _add_recording_options(p) -> None:
@@ -412,6 +435,8 @@ def _run_ouster(args: argparse.Namespace) -> int:
     from deltaflow.data.ouster import preprocess_ouster
 
     out = _recording_out(args)
+    if not in_shard(args):
+        return 0
     s = preprocess_ouster(args.recording, out, args.meta, args.poses, args.odometry, args.odometry_max_range,
                           deskew=not args.no_deskew, ground=args.ground, ground_threshold_m=args.ground_threshold,
                           sensor=args.sensor, trust_poses=args.trust_poses, progress=not args.no_progress)
@@ -422,6 +447,8 @@ def _run_velodyne(args: argparse.Namespace) -> int:
     from deltaflow.data.velodyne import preprocess_velodyne
 
     out = _recording_out(args)
+    if not in_shard(args):
+        return 0
     s = preprocess_velodyne(args.recording, out, args.model, args.topic, args.calibration, args.poses, args.odometry,
                             args.odometry_max_range, deskew=not args.no_deskew, ground=args.ground,
                             ground_threshold_m=args.ground_threshold, trust_poses=args.trust_poses,
@@ -430,11 +457,15 @@ def _run_velodyne(args: argparse.Namespace) -> int:
 
 
 def _run_kitti(args: argparse.Namespace) -> int:
+    from deltaflow.data.ingest.driver import parse_shard
     from deltaflow.data.kitti import describe, preprocess_kitti
 
     results = preprocess_kitti(args.seq, args.out, args.poses, args.ground, args.ground_threshold, args.odometry,
                                args.odometry_max_range, labels=not args.no_labels, trust_poses=args.trust_poses,
-                               overwrite=args.overwrite, progress=not args.no_progress)
+                               overwrite=args.overwrite, progress=not args.no_progress, shard=parse_shard(args.shard))
+    if not results:
+        i, n = parse_shard(args.shard)
+        print(f"shard {i}/{n}: nothing to do (no sequence of {args.seq} falls in it)")
     for r in results:
         if r.get("odometry"):
             from deltaflow.data.odometry import describe_summary
@@ -464,6 +495,8 @@ def _run_rosbag(args: argparse.Namespace) -> int:
     if args.lidar_topic is None:
         raise ValueError(f"{args.bag}: give --lidar-topic (--list-topics shows the PointCloud2 topics)")
     out = single_log_out(args.out, args.bag.resolve().stem)
+    if not in_shard(args):
+        return 0
     s = preprocess_rosbag(args.bag, out, args.lidar_topic, args.pose_topic, args.tf, args.odometry,
                           args.odometry_max_range, args.ground, args.ground_threshold, progress=not args.no_progress,
                           trust_poses=args.trust_poses)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from deltaflow.cli.preprocess import TRUST_POSES_HELP
+from deltaflow.cli.preprocess import SHARD_HELP, TRUST_POSES_HELP
 
 NUSCENES_DESCRIPTION = """\
 A nuScenes dataroot (JSON tables + LIDAR_TOP .pcd.bin) -> OUT/<split>/<scene>.h5 per scene of the
@@ -27,7 +27,7 @@ example:
 
 
 def register_nuscenes(sub) -> None:
-    from deltaflow.data.ground_fit import GROUND_METHODS
+    from deltaflow.data.ground import GROUND_METHODS
 
     n = sub.add_parser("nuscenes", help="a nuScenes dataroot (v1.0-mini or v1.0-trainval tables, LIDAR_TOP sweeps)",
                        description=NUSCENES_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -46,19 +46,21 @@ def register_nuscenes(sub) -> None:
     n.add_argument("--keep-ego-returns", action="store_true", help="keep returns off the ego's own roof")
     n.add_argument("--overwrite", action="store_true", help="rewrite scenes that are already complete")
     n.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
+    n.add_argument("--shard", default="0/1", metavar="I/N", help=SHARD_HELP)
     n.add_argument("--no-progress", action="store_true", help="no progress bars")
-    n.add_argument("--debug", action="store_true", help="show tracebacks")
     n.set_defaults(func=_run_nuscenes)
 
 
 def _run_nuscenes(args: argparse.Namespace) -> int:
     from deltaflow.data.nuscenes.flow import NuScenesGTOptions
+    from deltaflow.data.ingest.driver import parse_shard
     from deltaflow.data.nuscenes.preprocess import preprocess_nuscenes
 
     options = NuScenesGTOptions(ground=args.ground, ground_threshold_m=args.ground_threshold,
                                 box_scale_lw=args.box_scale, min_box_points=args.min_box_points,
                                 remove_ego_returns=not args.keep_ego_returns)
     summary = preprocess_nuscenes(args.dataroot, args.out_dir, args.version, split=args.split, workers=args.workers, trust_poses=args.trust_poses,
+                                  shard=parse_shard(args.shard),
                                   options=options, overwrite=args.overwrite, progress=not args.no_progress)
     print(summary)
     return 0 if summary.ok else 1

@@ -41,7 +41,6 @@ def register(subparsers) -> None:
     p.add_argument("--motion-distortion", action="store_true",
                    help="rolling shutter: per-point firing times in offset_ns, moving agents rendered at them")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and CI)")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.set_defaults(func=run)
 
 

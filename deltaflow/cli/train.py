@@ -26,7 +26,6 @@ def register(subparsers) -> None:
                        help="start a new training from the model weights of CKPT (a deltaflow model file, a "
                             "`deltaflow train` checkpoint or a reference OpenSceneFlow checkpoint): fine-tuning")
     p.add_argument("--print-config", action="store_true", help="print the resolved configuration as JSON and exit")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.add_argument("overrides", nargs="*", metavar="section.key=value",
                    help="preset keys to change, e.g. train.max_steps=2000 model.num_frames=2 data.augment=null")
     p.set_defaults(func=run)

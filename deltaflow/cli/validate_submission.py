@@ -36,7 +36,6 @@ def register(sub) -> None:
     p.add_argument("data", nargs="?", type=Path, default=None, metavar="DATA",
                    help="folder of the preprocessed .h5 logs it was made from: also check files and row counts")
     p.add_argument("--format", choices=("v1", "v2"), default="v2", help="archive format (default: v2, AV2 2024)")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.set_defaults(func=run)
 
 

@@ -13,7 +13,6 @@ def register(sub) -> None:
     p.add_argument("--video", type=Path, default=None, help="bird's-eye-view animation to write (.gif, or .mp4 with ffmpeg)")
     p.add_argument("--max-magnitude", type=float, default=1.0,
                    help="motion (m per frame) shown at full colour saturation (default 1.0)")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.set_defaults(func=run)
 
 

@@ -15,7 +15,7 @@ _EXPORTS = {
     "H5FormatError": "deltaflow.data.h5io",
     "build_index": "deltaflow.data.index",
     "FrameIndex": "deltaflow.data.index",
-    "preprocess_av2": "deltaflow.data.preprocess",
+    "preprocess_av2": "deltaflow.data.av2.preprocess",
     "preprocess_nuscenes": "deltaflow.data.nuscenes.preprocess",
     "preprocess_folder": "deltaflow.data.folder",
     "read_points": "deltaflow.data.folder",

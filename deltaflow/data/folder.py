@@ -31,8 +31,9 @@ Folder layout::
   comments. Each must be rigid. KITTI's poses.txt are the left camera's, not the LiDAR's: use
   :mod:`deltaflow.data.kitti`. The poses are checked against the scans
   (:mod:`deltaflow.data.pose_check`): poses that do not fit are an error unless ``trust_poses``.
-* Ground: linefit when installed, else a RANSAC plane per frame, or none (:mod:`deltaflow.data.ground_fit`);
-  the method used is recorded in the file's ``gt_options``.
+* Ground: linefit when installed, else a RANSAC plane per frame, or none (:mod:`deltaflow.data.ground`);
+  the method asked for is the file's ``gt_options``, the one used per frame its ``ground_method``.
+* The shared steps (checks, ground, the poses check, the file) are :mod:`deltaflow.data.ingest`'s.
 * Errors are :class:`FolderDataError` (a ValueError), one line naming the file and the frame; a
   failed run leaves no output file (an earlier one at ``out_path`` is removed).
 """
@@ -40,20 +41,19 @@ from __future__ import annotations
 
 import logging
 import re
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from deltaflow.data import schema
 from deltaflow.data.checks import MAX_ABS_COORD_M, MAX_NAN_SHARE, SweepTiming, check_coordinates, sweep_timing
-from deltaflow.data.ground_fit import describe_ground, ground_mask, resolve_ground_method
+from deltaflow.data.ground import GroundFit, resolve_ground_method
+from deltaflow.data.ingest.attrs import FitGroundOptions, LogAttrs
+from deltaflow.data.ingest.frames import Frame, LogPlan
+from deltaflow.data.ingest.writer import replacing, write_log
 from deltaflow.data.odometry import odometry_poses, trajectory_summary
-from deltaflow.data.pose_check import pair_positions, verify_poses
-from deltaflow.data.h5io import LogWriter, segment_starts_attr
-from deltaflow.geometry import check_rigid, relative_pose
+from deltaflow.geometry import check_rigid
 
 logger = logging.getLogger(__name__)
 
@@ -501,20 +501,20 @@ def preprocess_folder(folder: str | Path, out_path: str | Path, poses_path: str 
     if not ground_threshold_m > 0:
         raise ValueError(f"ground threshold must be > 0 m, got {ground_threshold_m}")
     layout = BinLayout.coerce(bin_layout)
-    try:
-        return _write_folder_log(folder, out_path, poses_path, frame_rate_hz, ground, ground_threshold_m, layout,
-                                 progress, seed, odometry, odometry_max_range_m, trust_poses)
-    except Exception:
-        if out_path.is_file():  # an earlier result: no longer what this folder gives
-            out_path.unlink()
-        raise
+    with replacing(out_path):
+        plan, trajectory, nan_frames = _plan(folder, poses_path, frame_rate_hz, GroundFit(ground, ground_threshold_m, seed),
+                                             layout, progress, odometry, odometry_max_range_m)
+        result = write_log(plan, out_path, trust_poses=trust_poses, progress=progress)
+    if result.nan_points_dropped:
+        logger.warning("%s: dropped %d points with NaN/Inf coordinates in %d of %d frames", folder,
+                       result.nan_points_dropped, len(nan_frames), result.frames)
+    return result.summary(odometry=trajectory)
 
 
-def _write_folder_log(folder: Path, out_path: Path, poses_path, frame_rate_hz: float, ground: str,
-                      ground_threshold_m: float, layout: BinLayout, progress: bool, seed: int,
-                      odometry: str | None = None, odometry_max_range_m: float = 100.0,
-                      trust_poses: bool = False) -> dict:
-    t0 = time.perf_counter()
+def _plan(folder: Path, poses_path, frame_rate_hz: float, ground: GroundFit, layout: BinLayout, progress: bool,
+          odometry: str | None, odometry_max_range_m: float) -> tuple[LogPlan, dict | None, set[int]]:
+    """The folder's log (its poses read or estimated), the odometry's trajectory summary, and the set the
+    write pass fills with the frames that had NaN/Inf rows."""
     frames = list_frames(folder)
     files, keys = frames.files, frames.keys
     if len(files) < 2:
@@ -525,39 +525,25 @@ def _write_folder_log(folder: Path, out_path: Path, poses_path, frame_rate_hz: f
     if odometry is None:
         poses = read_poses(find_poses(folder, poses_path), files)
         pose_source = "poses file"
-    else:   # a first pass over the scans (points are read again below: memory stays one scan)
+    else:   # a first pass over the scans (points are read again when written: memory stays one scan)
         scans = (load_points(p, layout)[0] for p in tqdm(files, desc="odometry", disable=not progress))
         poses = odometry_poses(scans, odometry_max_range_m, str(folder))
         trajectory = trajectory_summary(poses)
         pose_source = f"kiss-icp (max range {odometry_max_range_m:g} m)"
-    check = verify_poses(lambda i: load_points(files[i], layout)[0], poses,
-                         pair_positions(len(files), timing.has_successor), names=[p.name for p in files],
-                         where=str(folder), trust=trust_poses, error=FolderDataError)
-    attrs = {
-        schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION, schema.ATTR_FRAME: "ego", schema.ATTR_UNITS: "m",
-        schema.ATTR_FRAME_RATE: float(frame_rate_hz), schema.ATTR_SOURCE: f"folder:{folder.name}",
-        schema.ATTR_GT_OPTIONS: f'{{"ground": "{ground}", "ground_threshold_m": {ground_threshold_m}}}',
-        schema.ATTR_SOURCE_NUM_SWEEPS: len(files),
-        schema.ATTR_SEGMENT_STARTS: segment_starts_attr([keys[i] for i in timing.starts]),
-        schema.ATTR_POSE_SOURCE: pose_source, schema.ATTR_POSE_CHECK: check.summary(),
-    }
-    points_total = dropped_total = frames_with_nan = fallbacks = 0
-    with LogWriter(out_path, attrs) as w:
-        for i, (path, key) in enumerate(tqdm(list(zip(files, keys)), desc="frames", disable=not progress)):
+    nan_frames: set[int] = set()
+
+    def read():
+        for i, path in enumerate(files):
             pts, dropped = load_points(path, layout)
-            gm, used = ground_mask(pts, ground, ground_threshold_m, seed=seed + i)
-            fallbacks += used != ground
-            arrays = {schema.LIDAR: pts, schema.GROUND_MASK: gm, schema.POSE: poses[i]}
-            if timing.has_successor(i):  # no ego motion across a gap
-                arrays[schema.EGO_MOTION] = relative_pose(poses[i + 1], poses[i])
-            w.add_frame(key, arrays)
-            points_total += len(pts)
-            dropped_total += dropped
-            frames_with_nan += dropped > 0
-    if dropped_total:
-        logger.warning("%s: dropped %d points with NaN/Inf coordinates in %d of %d frames", folder, dropped_total,
-                       frames_with_nan, len(files))
-    return {"frames": len(files), "points": points_total, "segments": timing.num_segments,
-            "nan_points_dropped": dropped_total, "seconds": time.perf_counter() - t0, "out": str(out_path),
-            "odometry": trajectory, "ground": describe_ground(ground, fallbacks, len(files)),
-            "pose_check": check.summary()}
+            if dropped:
+                nan_frames.add(i)
+            yield Frame(pts, poses[i], dropped=dropped)
+
+    attrs = LogAttrs(source=f"folder:{folder.name}", source_num_sweeps=len(files), frame_rate_hz=float(frame_rate_hz),
+                     record_interval=False, pose_source=pose_source,
+                     gt_options=FitGroundOptions(ground=ground.method,
+                                                 ground_threshold_m=ground.threshold_m).model_dump_json())
+    plan = LogPlan(where=str(folder), error=FolderDataError, stamps=frames.numbers or list(range(len(files))),
+                   keys=keys, names=[p.name for p in files], time_unit="number", attrs=attrs, frames=read,
+                   ground=ground, check_points=lambda i: load_points(files[i], layout)[0], poses=poses, timing=timing)
+    return plan, trajectory, nan_frames

@@ -30,6 +30,7 @@ Sequence layout (KITTI odometry, SemanticKITTI)::
 from __future__ import annotations
 
 import logging
+import os
 import time
 from pathlib import Path
 
@@ -41,11 +42,14 @@ from deltaflow.categories import CATEGORY_TO_INDEX
 from deltaflow.data import schema
 from deltaflow.data.checks import sweep_timing
 from deltaflow.data.folder import DEFAULT_BIN_LAYOUT, FolderDataError, list_frames, load_points_and_rows, read_poses
-from deltaflow.data.ground_fit import describe_ground, ground_mask, resolve_ground_method
-from deltaflow.data.h5io import LogWriter, is_current_output, segment_starts_attr
+from deltaflow.data.ground import GroundFit, resolve_ground_method
+from deltaflow.data.h5io import is_current_output
+from deltaflow.data.ingest.attrs import LogAttrs
+from deltaflow.data.ingest.frames import TIME_UNITS, Frame, LogPlan
+from deltaflow.data.ingest.driver import LogJob, run_logs, take_shard
+from deltaflow.data.ingest.writer import LogResult, replacing, write_log
 from deltaflow.data.odometry import odometry_poses, trajectory_summary
-from deltaflow.data.pose_check import pair_positions, verify_poses
-from deltaflow.geometry import check_rigid, ego_flow, inverse_se3, relative_pose
+from deltaflow.geometry import check_rigid, ego_flow, inverse_se3
 
 logger = logging.getLogger(__name__)
 
@@ -203,11 +207,13 @@ def label_arrays(labels: np.ndarray, points: np.ndarray, ego1_SE3_ego0: np.ndarr
 def preprocess_kitti(seq_dir: str | Path, out: str | Path, poses_path: str | Path | None = None,
                      ground: str = "auto", ground_threshold_m: float = 0.3, odometry: str | None = None,
                      odometry_max_range_m: float = 100.0, labels: bool = True, trust_poses: bool = False,
-                     overwrite: bool = False, progress: bool = True, seed: int = 0) -> list[dict]:
+                     overwrite: bool = False, progress: bool = True, seed: int = 0,
+                     shard: tuple[int, int] = (0, 1)) -> list[dict]:
     """Every sequence of ``seq_dir`` (one sequence, or a folder of them) → an HDF5 log; ``out`` is the .h5
     file (one sequence) or a folder (``<out>/<seq>.h5``). Returns one summary dict per sequence (see
     :func:`convert_sequence`; ``skipped`` for finished files, ``error`` for failed sequences, whose
     output is removed while the others are still written)."""
+    folder_out = isinstance(out, str) and out.endswith(("/", os.sep))   # OUT/ is a folder, whatever its name
     seq_dir, out = Path(seq_dir), Path(out)
     if odometry not in (None, "kiss-icp"):
         raise ValueError(f"odometry must be 'kiss-icp' or none, got {odometry!r}")
@@ -221,33 +227,56 @@ def preprocess_kitti(seq_dir: str | Path, out: str | Path, poses_path: str | Pat
     options = KittiOptions(ground=resolve_ground_method(ground), ground_threshold_m=ground_threshold_m,
                            odometry=odometry, odometry_max_range_m=odometry_max_range_m, labels=labels,
                            poses=None if poses_path is None else str(Path(poses_path).resolve()))
-    if len(seqs) == 1 and out.suffix == ".h5":
+    if len(seqs) == 1 and out.suffix == ".h5" and not folder_out:
         targets = [(seqs[0], out)]
-    elif out.suffix == ".h5":
+    elif out.suffix == ".h5" and not folder_out:
         raise ValueError(f"{out}: {len(seqs)} sequences need an output folder, not one .h5 file")
     else:
         targets = [(s, out / f"{s.name}.h5") for s in seqs]
-    results = []
-    for seq, path in targets:
-        if not overwrite and is_current_output(path, options, len(list_frames(seq / "velodyne").files)):
-            results.append({"sequence": seq.name, "out": str(path), "skipped": True})
-            continue
-        try:
-            results.append(convert_sequence(seq, path, options, trust_poses, progress, seed))
-        except Exception as err:
-            if path.is_file():   # an earlier result: no longer what this sequence gives
-                path.unlink()
-            if len(targets) == 1:
-                raise
-            results.append({"sequence": seq.name, "out": str(path), "error": " ".join(str(err).split())})
-            tqdm.write(f"error: {results[-1]['error']}")
-    return results
+    jobs = [LogJob(seq.name, path, (str(seq), options.model_dump_json(), trust_poses, seed), str(seq))
+            for seq, path in targets]
+
+    def complete(job: LogJob) -> bool:
+        return is_current_output(job.out, options, len(list_frames(Path(job.spec[0]) / "velodyne").files))
+
+    if len(jobs) == 1:    # one sequence: its error is the run's
+        (job,) = take_shard(jobs, shard)[:1] or [None]
+        if job is None:
+            return []
+        if not overwrite and complete(job):
+            return [{"sequence": job.name, "out": str(job.out), "skipped": True}]
+        with replacing(job.out):   # an earlier result: no longer what this sequence gives
+            return [write_sequence(targets[0][0], job.out, options, trust_poses, progress, seed).summary()]
+    summary = run_logs(_convert, jobs, is_complete=complete, shard=shard, overwrite=overwrite, progress=progress,
+                       unit="sequence")
+    return [_as_dict(r) for r in sorted(summary.results, key=lambda r: r.name)]
+
+
+def _as_dict(r: LogResult) -> dict:
+    if r.skipped:
+        return {"sequence": r.name, "out": r.out, "skipped": True}
+    if r.error is not None:
+        return {"sequence": r.name, "out": r.out, "error": r.error}
+    return r.summary()
+
+
+def _convert(spec: tuple, out_path: str, on_frame) -> LogResult:
+    seq, options_json, trust_poses, seed = spec
+    return write_sequence(Path(seq), Path(out_path), KittiOptions.model_validate_json(options_json), trust_poses,
+                          False, seed, on_frame)
 
 
 def convert_sequence(seq: Path, out_path: Path, options: KittiOptions, trust_poses: bool = False,
                      progress: bool = True, seed: int = 0) -> dict:
     """One sequence → ``out_path`` (atomic). Summary: frames, points, segments, labelled frames, moving
     points, poses check, odometry trajectory, ground, seconds, frames/s."""
+    return write_sequence(seq, out_path, options, trust_poses, progress, seed).summary()
+
+
+def write_sequence(seq: Path, out_path: Path, options: KittiOptions, trust_poses: bool = False,
+                   progress: bool = True, seed: int = 0, on_frame=None) -> LogResult:
+    """One sequence → ``out_path`` (atomic), through the one writer; the result's ``extra`` adds the
+    sequence, its labelled frames, moving points and odometry trajectory."""
     t0 = time.perf_counter()
     frames = list_frames(seq / "velodyne")
     files = frames.files
@@ -259,7 +288,7 @@ def convert_sequence(seq: Path, out_path: Path, options: KittiOptions, trust_pos
         logger.warning("%s: no times.txt: frames timed by their numbers at 10 Hz", seq)
         stamps = [int(k * 1e8) for k in keys]
     names = [p.name for p in files]
-    timing = sweep_timing(stamps, lambda i: names[i], lambda dt: f"{dt / 1e6:.1f} ms", str(seq), KittiDataError)
+    timing = sweep_timing(stamps, lambda i: names[i], TIME_UNITS["ns"][0], str(seq), KittiDataError)
     label_dir = seq / "labels"
     with_labels = options.labels and label_dir.is_dir()
     if with_labels:
@@ -283,41 +312,33 @@ def convert_sequence(seq: Path, out_path: Path, options: KittiOptions, trust_pos
         poses = odometry_poses(scans, options.odometry_max_range_m, str(seq))
         trajectory = trajectory_summary(poses)
         pose_source = f"kiss-icp (max range {options.odometry_max_range_m:g} m)"
-    check = verify_poses(lambda i: load(i)[0], poses, pair_positions(len(files), timing.has_successor),
-                         names=names, where=str(seq), trust=trust_poses, error=KittiDataError)
-    interval_s = timing.nominal_interval / 1e9
-    attrs = {
-        schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION, schema.ATTR_FRAME: "ego", schema.ATTR_UNITS: "m",
-        schema.ATTR_FRAME_RATE: 1.0 / interval_s, schema.ATTR_MEASURED_INTERVAL_S: interval_s,
-        schema.ATTR_SOURCE: f"kitti:{seq.name}", schema.ATTR_GT_OPTIONS: options.model_dump_json(),
-        schema.ATTR_SOURCE_NUM_SWEEPS: len(files),
-        schema.ATTR_SEGMENT_STARTS: segment_starts_attr([keys[i] for i in timing.starts]),
-        schema.ATTR_POSE_SOURCE: pose_source, schema.ATTR_POSE_CHECK: check.summary(),
-    }
-    points_total = moving_total = labelled_frames = fallbacks = dropped = 0
-    instances: dict[int, int] = {}
-    with LogWriter(out_path, attrs) as w:
-        for i in tqdm(range(len(files)), desc=seq.name, unit="scan", disable=not progress):
+
+    def frames():
+        for i in range(len(files)):
             pts, kept = load(i)
-            gm, used = ground_mask(pts, options.ground, options.ground_threshold_m, seed=seed + i)
-            fallbacks += used != options.ground
-            arrays = {schema.LIDAR: pts, schema.GROUND_MASK: gm, schema.POSE: poses[i]}
-            if timing.has_successor(i):  # no ego motion or label across a gap
-                arrays[schema.EGO_MOTION] = relative_pose(poses[i + 1], poses[i])
-                if with_labels:
-                    lab = read_labels(label_dir / f"{files[i].stem}.label", kept)
-                    arrays.update(label_arrays(lab, pts, arrays[schema.EGO_MOTION], instances))
-                    moving_total += int(arrays[schema.MOVING_MASK].sum())
-                    labelled_frames += 1
-            w.add_frame(keys[i], arrays)
-            points_total += len(pts)
-            dropped += int(len(kept) - len(pts))
-    seconds = time.perf_counter() - t0
-    return {"sequence": seq.name, "frames": len(files), "points": points_total, "segments": timing.num_segments,
-            "labelled_frames": labelled_frames, "moving_points": moving_total, "pose_check": check.summary(),
-            "pose_source": pose_source, "odometry": trajectory,
-            "ground": describe_ground(options.ground, fallbacks, len(files)), "seconds": seconds,
-            "frames_per_s": len(files) / seconds, "out": str(out_path), "nan_points_dropped": dropped}
+            yield Frame(pts, poses[i], dropped=int(len(kept) - len(pts)), data=(files[i].stem, kept))
+
+    instances: dict[int, int] = {}
+    moving = [0]
+
+    def labels(cur: Frame, nxt: Frame, arrays: dict) -> dict:
+        if not with_labels:
+            return {}
+        stem, kept = cur.data
+        out = label_arrays(read_labels(label_dir / f"{stem}.label", kept), cur.points, arrays[schema.EGO_MOTION],
+                           instances)
+        moving[0] += int(out[schema.MOVING_MASK].sum())
+        return out
+
+    attrs = LogAttrs(source=f"kitti:{seq.name}", gt_options=options.model_dump_json(), source_num_sweeps=len(files),
+                     pose_source=pose_source)
+    plan = LogPlan(where=str(seq), error=KittiDataError, stamps=stamps, keys=keys, names=names, time_unit="ns",
+                   attrs=attrs, frames=frames, ground=GroundFit(options.ground, options.ground_threshold_m, seed),
+                   labels=labels, check_points=lambda i: load(i)[0], poses=poses, timing=timing, desc=seq.name)
+    r = write_log(plan, out_path, trust_poses=trust_poses, progress=progress, on_frame=on_frame)
+    r.seconds = time.perf_counter() - t0
+    r.extra = {"sequence": seq.name, "labelled_frames": r.labelled, "moving_points": moving[0], "odometry": trajectory}
+    return r
 
 
 def describe(result: dict) -> str:

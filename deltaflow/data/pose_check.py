@@ -214,7 +214,7 @@ class _Scan:
     def of(cls, points: np.ndarray, seed: int) -> "_Scan | None":
         from scipy.spatial import cKDTree
 
-        from deltaflow.data.ground_fit import fit_ground_plane
+        from deltaflow.data.ground.fit import fit_ground_plane
 
         p = np.asarray(points, dtype=np.float64)
         p = p[np.isfinite(p).all(axis=1)]

@@ -6,9 +6,9 @@ its decoder has turned packets into timed scans.
 2. Poses: from the odometry, or a poses file (one world_SE3_sensor per scan at its reference time, in
    the folder reader's text or .npy formats).
 3. A second pass: each scan deskewed to its reference time under the poses' constant velocity
-   (:mod:`deltaflow.data.deskew`, unless ``deskew=False``), ground, ego motion, written; the scans of
-   the poses check are kept, and the check (:mod:`deltaflow.data.pose_check`) runs before the file is
-   committed, so poses that do not fit leave no file.
+   (:mod:`deltaflow.data.deskew`, unless ``deskew=False``), handed to the one writer
+   (:mod:`deltaflow.data.ingest.writer`: ground, ego motion, the poses check before the file is
+   committed, so poses that do not fit leave no file).
 """
 from __future__ import annotations
 
@@ -20,15 +20,14 @@ from typing import Callable, Iterator
 import numpy as np
 from tqdm import tqdm
 
-from deltaflow.atomic_write import discard
 from deltaflow.data import schema
 from deltaflow.data.checks import check_coordinates, sweep_timing
 from deltaflow.data.deskew import deskew as deskew_points, scan_velocities
 from deltaflow.data.folder import read_poses
-from deltaflow.data.ground_fit import describe_ground, ground_mask, resolve_ground_method
-from deltaflow.data.h5io import LogWriter, segment_starts_attr
-from deltaflow.data.pose_check import pair_positions, verify_poses
-from deltaflow.geometry import relative_pose
+from deltaflow.data.ground import GroundFit, resolve_ground_method
+from deltaflow.data.ingest.attrs import FitGroundOptions, LogAttrs
+from deltaflow.data.ingest.frames import TIME_UNITS, Frame, LogPlan
+from deltaflow.data.ingest.writer import replacing, write_log
 
 
 @dataclass
@@ -62,16 +61,17 @@ def write_recording(scans: Callable[[], Iterator[TimedScan]], out_path: str | Pa
         raise ValueError(f"odometry must be 'kiss-icp', got {odometry!r}")
     ground = resolve_ground_method(ground)
     t0 = time.perf_counter()
-    try:
-        return _write(scans, out_path, source, where, error, poses_path, odometry, odometry_max_range_m, deskew,
-                      ground, ground_threshold_m, trust_poses, progress, seed, t0)
-    except Exception:
-        discard(out_path)   # an earlier result is no longer what the recording gives
-        raise
+    with replacing(out_path):   # an earlier result is no longer what the recording gives
+        plan, extra = _plan(scans, source, where, error, poses_path, odometry, odometry_max_range_m, deskew,
+                            GroundFit(ground, ground_threshold_m, seed), progress)
+        result = write_log(plan, out_path, trust_poses=trust_poses, progress=progress)
+    result.seconds = time.perf_counter() - t0
+    return result.summary(scans=result.frames, **extra)
 
 
-def _write(scans, out_path, source, where, error, poses_path, odometry, odometry_max_range_m, deskew, ground,
-           ground_threshold_m, trust_poses, progress, seed, t0) -> dict:
+def _plan(scans, source, where, error, poses_path, odometry, odometry_max_range_m, deskew, ground: GroundFit,
+          progress) -> tuple[LogPlan, dict]:
+    """The first pass (times, checks, odometry) → the plan of the second, and the summary's extra figures."""
     stamps, names, spans = [], [], []
     odo = odo_poses = None
     if odometry is not None:
@@ -87,7 +87,7 @@ def _write(scans, out_path, source, where, error, poses_path, odometry, odometry
             odo_poses.append(register(odo, s.points, s.dt_s if deskew else None))
     if len(stamps) < 2:
         raise error(f"{where}: {len(stamps)} scan(s) with returns: a log needs at least two")
-    timing = sweep_timing(stamps, lambda i: names[i], lambda dt: f"{dt / 1e6:.1f} ms", where, error)
+    timing = sweep_timing(stamps, lambda i: names[i], TIME_UNITS["ns"][0], where, error)
     trajectory = None
     if odo is not None:
         from deltaflow.data.odometry import trajectory_summary
@@ -99,43 +99,19 @@ def _write(scans, out_path, source, where, error, poses_path, odometry, odometry
         poses = read_poses(Path(poses_path), [Path(n) for n in names])
         pose_source = f"poses file {Path(poses_path).name}"
     omega, v = scan_velocities(poses, (np.asarray(stamps, dtype=np.float64) - stamps[0]) / 1e9)
-    pairs = pair_positions(len(stamps), timing.has_successor)
-    checked, kept = {*pairs, *(i + 1 for i in pairs)}, {}
-    attrs = {
-        schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION, schema.ATTR_FRAME: "ego", schema.ATTR_UNITS: "m",
-        schema.ATTR_FRAME_RATE: float(1e9 / timing.nominal_interval),
-        schema.ATTR_MEASURED_INTERVAL_S: timing.nominal_interval / 1e9,
-        schema.ATTR_SOURCE: source,
-        schema.ATTR_GT_OPTIONS: f'{{"ground": "{ground}", "ground_threshold_m": {ground_threshold_m}, '
-                                f'"deskew": {str(bool(deskew)).lower()}}}',
-        schema.ATTR_SOURCE_NUM_SWEEPS: len(stamps),
-        schema.ATTR_SEGMENT_STARTS: segment_starts_attr([stamps[i] for i in timing.starts]),
-        schema.ATTR_POSE_SOURCE: pose_source,
-    }
-    points = fallbacks = 0
-    with LogWriter(out_path, attrs) as w:
-        for i, s in enumerate(tqdm(scans(), total=len(stamps), desc="scans", disable=not progress)):
+
+    def second_pass():
+        for i, s in enumerate(scans()):
             if i >= len(stamps) or s.stamp_ns != stamps[i]:
                 raise error(f"{where}: {s.name} decoded differently on the second pass")
             xyz = deskew_points(s.points, s.dt_s, omega[i], v[i]) if deskew else s.points
-            pts = xyz.astype(np.float32)
-            if i in checked:
-                kept[i] = pts
-            gm, used = ground_mask(pts, ground, ground_threshold_m, seed=seed + i)
-            fallbacks += used != ground
-            arrays = {schema.LIDAR: pts, schema.GROUND_MASK: gm, schema.POSE: poses[i],
-                      schema.LIDAR_DT: s.dt_s.astype(np.float32)}
-            if timing.has_successor(i):
-                arrays[schema.EGO_MOTION] = relative_pose(poses[i + 1], poses[i])
-            w.add_frame(s.stamp_ns, arrays)
-            points += len(pts)
-        # before the file is committed: poses that do not fit leave no file
-        check = verify_poses(kept.__getitem__, poses, pairs, names=names, where=where, trust=trust_poses, error=error)
-        w.attrs_update({schema.ATTR_POSE_CHECK: check.summary()})
-    seconds = time.perf_counter() - t0
-    return {"scans": len(stamps), "points": points, "segments": timing.num_segments, "nan_points_dropped": 0,
-            "odometry": trajectory, "ground": describe_ground(ground, fallbacks, len(stamps)), "seconds": seconds,
-            "frames_per_s": len(stamps) / seconds, "out": str(out_path), "pose_check": check.summary(),
-            "pose_source": pose_source, "deskew": bool(deskew),
-            # how far the sensor moved during its longest scan: the most deskewing corrected
-            "max_skew_m": float(np.linalg.norm(v, axis=1).max() * max(spans)) if deskew else 0.0}
+            yield Frame(xyz.astype(np.float32), poses[i], {schema.LIDAR_DT: s.dt_s.astype(np.float32)})
+
+    attrs = LogAttrs(source=source, source_num_sweeps=len(stamps), pose_source=pose_source,
+                     gt_options=FitGroundOptions(ground=ground.method, ground_threshold_m=ground.threshold_m,
+                                                 deskew=bool(deskew)).model_dump_json())
+    plan = LogPlan(where=where, error=error, stamps=stamps, keys=stamps, names=names, time_unit="ns", attrs=attrs,
+                   frames=second_pass, ground=ground, timing=timing, desc="scans")
+    # how far the sensor moved during its longest scan: the most deskewing corrected
+    max_skew = float(np.linalg.norm(v, axis=1).max() * max(spans)) if deskew else 0.0
+    return plan, {"odometry": trajectory, "deskew": bool(deskew), "max_skew_m": max_skew}

@@ -12,7 +12,8 @@
 * Checks as for every reader (deltaflow/data/checks.py): strictly increasing stamps, gaps split the log
   into segments, implausible coordinates are errors; a bag that fails leaves no output.
 * Memory stays one scan: a first pass reads stamps, frames and poses; the scans are read again for
-  odometry (if asked) and for writing.
+  odometry (if asked) and for the one writer (:mod:`deltaflow.data.ingest.writer`: ground, ego motion,
+  the poses check on the scans it keeps, before the file is committed).
 """
 from __future__ import annotations
 
@@ -24,13 +25,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from deltaflow.atomic_write import discard
-from deltaflow.data import schema
 from deltaflow.data.checks import MAX_NAN_SHARE, check_coordinates, sweep_timing
-from deltaflow.data.ground_fit import describe_ground, ground_mask, resolve_ground_method
-from deltaflow.data.h5io import LogWriter, segment_starts_attr
-from deltaflow.data.pose_check import pair_positions, verify_poses
-from deltaflow.geometry import quat_to_rotation, relative_pose, se3_from_rt
+from deltaflow.data.ground import GroundFit, resolve_ground_method
+from deltaflow.data.ingest.attrs import FitGroundOptions, LogAttrs
+from deltaflow.data.ingest.frames import TIME_UNITS, Frame, LogPlan
+from deltaflow.data.ingest.writer import replacing, write_log
+from deltaflow.geometry import quat_to_rotation, se3_from_rt
 
 logger = logging.getLogger(__name__)
 
@@ -175,16 +175,6 @@ class BagScans:
                     xyz = xyz @ self.extrinsic[:3, :3].T + self.extrinsic[:3, 3]
                 yield stamp, xyz, dropped
 
-    def some(self, positions) -> dict[int, np.ndarray]:
-        """Base-frame xyz of the scans at ``positions`` (bag order), in one pass: the poses check's few."""
-        wanted, out = set(positions), {}
-        for i, (_, xyz, _) in enumerate(self):
-            if i in wanted:
-                out[i] = xyz
-                if len(out) == len(wanted):
-                    break
-        return out
-
 
 def read_bag(bag: str | Path, lidar_topic: str, pose_topic: str | None = None, tf_edge: str | None = None,
              base_frame: str | None = None) -> BagScans:
@@ -264,11 +254,11 @@ def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, p
         raise BagDataError(f"odometry must be 'kiss-icp', got {odometry!r}")
     ground = resolve_ground_method(ground)
     t0 = time.perf_counter()
-    try:
+    with replacing(out_path):   # an earlier result is no longer what the bag gives
         scans = read_bag(bag, lidar_topic, pose_topic, tf_edge)
         stamps, notes = scans.stamps, scans.notes
-        timing = sweep_timing(stamps, lambda i: str(stamps[i]), lambda dt: f"{dt / 1e6:.1f} ms",
-                              f"{bag} {lidar_topic}", BagDataError)
+        where = f"{bag} {lidar_topic}"
+        timing = sweep_timing(stamps, lambda i: str(stamps[i]), TIME_UNITS["ns"][0], where, BagDataError)
         trajectory = None
         if odometry is not None:   # a pass over the scans of its own: memory stays one scan
             from deltaflow.data.odometry import odometry_poses, trajectory_summary
@@ -278,38 +268,20 @@ def preprocess_rosbag(bag: str | Path, out_path: str | Path, lidar_topic: str, p
             notes.append(f"poses from KISS-ICP (max range {odometry_max_range_m:g} m)")
         else:
             poses = np.stack([scans.track.at(s, f"{bag} {lidar_topic} scan {s}") for s in stamps])
-        pairs = pair_positions(len(stamps), timing.has_successor)
-        some = scans.some([*pairs, *(i + 1 for i in pairs)])
-        check = verify_poses(some.__getitem__, poses, pairs, names=[str(s) for s in stamps],
-                             where=f"{bag} {lidar_topic}", trust=trust_poses, error=BagDataError)
-        notes.append(check.summary())
-        attrs = {
-            schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION, schema.ATTR_FRAME: "ego", schema.ATTR_UNITS: "m",
-            schema.ATTR_FRAME_RATE: float(1e9 / timing.nominal_interval) if timing.nominal_interval else 10.0,
-            schema.ATTR_SOURCE: f"rosbag:{bag.name}:{lidar_topic}",
-            schema.ATTR_GT_OPTIONS: f'{{"ground": "{ground}", "ground_threshold_m": {ground_threshold_m}}}',
-            schema.ATTR_SOURCE_NUM_SWEEPS: len(stamps),
-            schema.ATTR_SEGMENT_STARTS: segment_starts_attr([stamps[i] for i in timing.starts]),
-            schema.ATTR_POSE_SOURCE: notes[-2], schema.ATTR_POSE_CHECK: check.summary(),
-        }
-        points = dropped = fallbacks = 0
-        with LogWriter(out_path, attrs) as w:
-            for i, (stamp, xyz, nan_rows) in enumerate(tqdm(scans, total=len(stamps), desc="scans",
-                                                            disable=not progress)):
-                pts = xyz.astype(np.float32)
-                gm, used = ground_mask(pts, ground, ground_threshold_m, seed=seed + i)
-                fallbacks += used != ground
-                arrays = {schema.LIDAR: pts, schema.GROUND_MASK: gm, schema.POSE: poses[i]}
-                if timing.has_successor(i):
-                    arrays[schema.EGO_MOTION] = relative_pose(poses[i + 1], poses[i])
-                w.add_frame(stamp, arrays)
-                points += len(pts)
-                dropped += nan_rows
-    except Exception:
-        discard(out_path)   # an earlier result is no longer what the bag gives
-        raise
-    if dropped:
-        logger.warning("%s: dropped %d NaN/Inf points of %s", bag, dropped, lidar_topic)
-    return {"scans": len(stamps), "points": points, "segments": timing.num_segments, "nan_points_dropped": dropped,
-            "notes": notes, "odometry": trajectory, "ground": describe_ground(ground, fallbacks, len(stamps)), "seconds": time.perf_counter() - t0, "out": str(out_path),
-            "pose_check": check.summary()}
+
+        def frames():
+            for i, (_, xyz, nan_rows) in enumerate(scans):
+                yield Frame(xyz.astype(np.float32), poses[i], dropped=nan_rows)
+
+        attrs = LogAttrs(source=f"rosbag:{bag.name}:{lidar_topic}", source_num_sweeps=len(stamps),
+                         record_interval=False, pose_source=notes[-1],
+                         gt_options=FitGroundOptions(ground=ground, ground_threshold_m=ground_threshold_m).model_dump_json())
+        plan = LogPlan(where=where, error=BagDataError, stamps=stamps, keys=stamps, names=[str(s) for s in stamps],
+                       time_unit="ns", attrs=attrs, frames=frames, ground=GroundFit(ground, ground_threshold_m, seed),
+                       timing=timing, desc="scans")
+        result = write_log(plan, out_path, trust_poses=trust_poses, progress=progress)
+    notes.append(result.pose_check)
+    if result.nan_points_dropped:
+        logger.warning("%s: dropped %d NaN/Inf points of %s", bag, result.nan_points_dropped, lidar_topic)
+    result.seconds = time.perf_counter() - t0
+    return result.summary(scans=result.frames, notes=notes, odometry=trajectory)

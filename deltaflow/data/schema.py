@@ -35,6 +35,7 @@ ATTR_SOURCE_NUM_SWEEPS = "source_num_sweeps"          # sweeps in the raw log (r
 ATTR_MEASURED_INTERVAL_S = "measured_frame_interval_s"  # median sweep spacing of the raw log
 ATTR_HAS_EVAL_MASK = "has_eval_mask"                  # official eval masks were given to preprocessing
 ATTR_POSE_SOURCE = "pose_source"       # where the poses came from: a file, a topic, an odometry
+ATTR_GROUND_METHOD = "ground_method"   # the ground method(s) used per frame, as ground.GroundTally.describe words them
 ATTR_POSE_CHECK = "pose_check"         # what the poses check measured (deltaflow/data/pose_check.py)
 # Group names (str array) of the first frame of each segment, oldest first; a gap in the sweeps starts
 # a new segment, and no pair, flow label or history window crosses from one segment into the next.

@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 
 from deltaflow.categories import META_CLASSES
-from deltaflow.losses.common import NUM_SPEED_BUCKETS, SupervisedPoints, group_mean, speed_bucket
+from deltaflow.losses.common import NUM_SPEED_CLASSES, SupervisedPoints, group_mean, speed_class
 
 SPEED_BUCKET_WEIGHTS = (0.1, 0.4, 0.5)  # γ for v < 0.4, 0.4 ≤ v ≤ 1.0, v > 1.0 m/s
 CLASS_WEIGHTS_PAPER = {"BACKGROUND": 0.0, "CAR": 1.0, "OTHER_VEHICLES": 1.5, "PEDESTRIAN": 2.0, "WHEELED_VRU": 2.5}
@@ -23,10 +23,10 @@ def class_weight_tensor(weights: dict[str, float], device: torch.device | str | 
 def category_balanced_loss_per_sample(points: SupervisedPoints, class_weights: dict[str, float]) -> torch.Tensor:
     """(B,) Σ_c w_c Σ_b γ_b mean(e | sample, meta-class c, bucket b); empty (c, b) cells add 0."""
     num_classes = len(META_CLASSES)
-    cells = num_classes * NUM_SPEED_BUCKETS
-    group = points.sample * cells + points.meta_class * NUM_SPEED_BUCKETS + speed_bucket(points.speed_mps)
+    cells = num_classes * NUM_SPEED_CLASSES
+    group = points.sample * cells + points.meta_class * NUM_SPEED_CLASSES + speed_class(points.speed_mps)
     means, _ = group_mean(points.error, group, points.batch_size * cells)
     w = class_weight_tensor(class_weights, points.error.device).to(points.error.dtype)
     gamma = torch.tensor(SPEED_BUCKET_WEIGHTS, dtype=points.error.dtype, device=points.error.device)
     cell_weight = w[:, None] * gamma[None, :]                    # (C, 3)
-    return (means.view(points.batch_size, num_classes, NUM_SPEED_BUCKETS) * cell_weight).sum(dim=(1, 2))
+    return (means.view(points.batch_size, num_classes, NUM_SPEED_CLASSES) * cell_weight).sum(dim=(1, 2))

@@ -1,4 +1,4 @@
-"""Shared pieces of the supervised losses: which points are supervised, speed buckets, per-sample means.
+"""Shared pieces of the supervised losses: which points are supervised, speed classes, per-sample means.
 
 Every loss works on the residual flow (SPEC §3): the network predicts ΔF = F − F_ego, the target is
 ΔF_gt = flow_total − flow_ego, e_p = ‖ΔF̂_p − ΔF_gt,p‖₂ and the speed v_p = ‖ΔF_gt,p‖ / frame interval
@@ -14,10 +14,11 @@ import torch
 from deltaflow.categories import meta_class_lookup
 from deltaflow.data.batch import FlowLabels, FlowPrediction
 
-# DeFlow speed buckets (m/s): v < 0.4, 0.4 ≤ v ≤ 1.0, v > 1.0.
+# DeFlow's three speed classes (m/s): v < 0.4, 0.4 ≤ v ≤ 1.0, v > 1.0 (its paper's "speed buckets"; not the
+# 51 speed buckets of the bucket-normalized metric, deltaflow/metrics/bucketed.py).
 SLOW_MPS = 0.4
 FAST_MPS = 1.0
-NUM_SPEED_BUCKETS = 3
+NUM_SPEED_CLASSES = 3
 
 
 @dataclass
@@ -66,7 +67,7 @@ def supervised_points(
     )
 
 
-def speed_bucket(speed_mps: torch.Tensor) -> torch.Tensor:
+def speed_class(speed_mps: torch.Tensor) -> torch.Tensor:
     """0: v < 0.4, 1: 0.4 ≤ v ≤ 1.0, 2: v > 1.0 (m/s), as int64."""
     return (speed_mps >= SLOW_MPS).long() + (speed_mps > FAST_MPS).long()
 

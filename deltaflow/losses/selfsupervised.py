@@ -19,7 +19,7 @@ import torch
 from deltaflow.data.batch import FlowPrediction, SceneFlowBatch
 from deltaflow.losses.chamfer import CloudIndex
 from deltaflow.losses.config import LossConfig
-from deltaflow.losses.deltaflow_loss import LossOutput
+from deltaflow.losses.output import LossOutput
 
 
 @dataclass

@@ -1,17 +1,18 @@
 """Runs over a folder of preprocessed HDF5 logs: official metrics, leaderboard archives and their check.
 The ``eval``, ``submit`` and ``validate-submission`` commands are these functions with parsed options.
 
-    res = evaluate_logs("data/val", model="run/last.ckpt", out="eval_out")     # figures + JSON/CSV
-    write_submission("data/test", "sub.zip", "v2", model="run/last.ckpt", supervised=True)
+    res = evaluate_logs("data/val", model=ModelSpec("run/last.ckpt"), out="eval_out")    # figures + JSON/CSV
+    write_submission("data/test", "sub.zip", "v2", model=ModelSpec("run/last.ckpt"), supervised=True)
     report = check_submission("sub.zip", "v2", data="data/test")               # report.ok, .problems
 
 Every input check (the folder, the options, output paths, a saved state, the prediction dataset) runs
 before a model is loaded or a frame is predicted, so that a slip costs a second, not an hour, and is
 one line naming the path or option and the fix (ValueError, FileNotFoundError, OSError).
 
-A model is a loaded one (anything with ``predict``) or a source — checkpoint path or preset name —
-loaded by ``load`` (default ``deltaflow.load(source, device=..., ego_precision=...)``) once the
-checks have passed.
+A model is a loaded one (anything with ``predict`` and ``num_frames``, e.g. ``deltaflow.load(...)``) or a
+model spec, loaded by its ``load()`` once the checks have passed and only if a frame is left to predict
+(``deltaflow.ModelSpec(source, device=..., overrides={"ego_precision": ...})``). This module never loads a
+model itself: metrics score predictions, whoever makes them.
 
 Resumable evaluation: with ``out`` the accumulated sums and the finished frames are saved
 (atomically) every ``SAVE_EVERY`` frames and when a run stops on an error to
@@ -75,6 +76,10 @@ def _check_source(predictions, model) -> None:
     if (predictions is None) == (model is None):
         raise ValueError("give exactly one prediction source: a stored dataset name (--predictions NAME) "
                          "or a model (--model CKPT_OR_PRESET)")
+    if model is not None and not hasattr(model, "predict") and not callable(getattr(model, "load", None)):
+        raise TypeError(f"model must be a loaded model (deltaflow.load(...)) or a model spec "
+                        f"(deltaflow.ModelSpec(source, device=..., overrides=...)), got {type(model).__name__} "
+                        f"{model!r}")
 
 
 def _check_predictions(index: FrameIndex, entries: list[tuple[int, int]], name: str) -> None:
@@ -104,23 +109,25 @@ def _check_predictions(index: FrameIndex, entries: list[tuple[int, int]], name: 
                                  f"(has {', '.join(r.datasets(ts))})")
 
 
+def _is_spec(model) -> bool:
+    return model is not None and not hasattr(model, "predict")
+
+
 def _model_name(model) -> str:
-    if isinstance(model, (str, Path)):
-        return str(model)
+    if _is_spec(model):
+        return str(model)   # a spec's source
     weights = getattr(model, "weights", None)
     return str(weights.path) if weights is not None else type(model).__name__
 
 
-def _resolve_model(model, load: Callable | None, device, ego_precision):
-    """A loaded model as it is; a source through ``load`` (only called once every check passed)."""
-    if model is None or hasattr(model, "predict"):
-        return model
-    if load is None:
-        import deltaflow
+def _spec_ego_precision(model) -> str | None:
+    """The ``ego_precision`` a spec asks for (part of the resume settings), if it asks for one."""
+    return (getattr(model, "overrides", None) or {}).get("ego_precision") if _is_spec(model) else None
 
-        extra = {"ego_precision": ego_precision} if ego_precision else {}
-        return deltaflow.load(model, device=device, **extra)
-    return load(model)
+
+def _resolve_model(model):
+    """A loaded model as it is; a spec loaded (only called once every check passed)."""
+    return model.load() if _is_spec(model) else model
 
 
 def _progress(frames, total: int, desc: str, show: bool):
@@ -137,7 +144,6 @@ def evaluate_logs(data: str | Path, *, predictions: str | None = None, model=Non
                   flow_convention: str = "with_ego", index: str = "eval", mask: str = "auto",
                   protocol: str = "official", float16: bool = False, limit: int | None = None,
                   out: str | Path | None = None, name: str = "eval", restart: bool = False,
-                  device: str | None = None, ego_precision: str | None = None, load: Callable | None = None,
                   progress: bool = False, echo: Callable[[str], None] | None = None) -> dict:
     """Official three-way and bucket-normalized EPE of stored (``predictions``: dataset name) or model
     predictions over the labelled logs of ``data``.
@@ -147,9 +153,9 @@ def evaluate_logs(data: str | Path, *, predictions: str | None = None, model=Non
     ``mask``: points to score, ``auto`` = the eval mask when every scored frame has one, else the
     non-ground points; ``protocol``/``float16``: see :class:`SceneFlowEvaluator`; ``limit``: the
     first N frames only; ``out``/``name``: write ``<name>.json``, ``<name>.csv`` and the resume state
-    there. ``model``/``device``/``ego_precision``/``load``: see the module doc (``ego_precision`` is
-    part of the resume settings). ``echo`` receives the notes a run prints (resuming, logs without
-    labels; default: INFO log).
+    there. ``model``: a loaded model or a model spec, see the module doc (a spec's ``ego_precision``
+    override is part of the resume settings). ``echo`` receives the notes a run prints (resuming, logs
+    without labels; default: INFO log).
 
     Returns ``compute()``'s figures with ``settings`` and ``mask_kinds`` (what ``<name>.json``
     holds), plus ``frame_rate_hz`` of the logs and ``files`` written.
@@ -179,7 +185,7 @@ def evaluate_logs(data: str | Path, *, predictions: str | None = None, model=Non
                 "flow_convention": flow_convention, "index": index, "mask": mask, "protocol": protocol,
                 "float16": bool(float16), "limit": limit,
                 # only when given: state files of runs before this option stay resumable
-                **({"ego_precision": ego_precision} if ego_precision else {})}
+                **({"ego_precision": ego} if (ego := _spec_ego_precision(model)) else {})}
     state_path = None if out is None else prepare_dir(out) / f"{name}.state.pkl"
     done: set[str] = set()
     if state_path is not None and state_path.exists() and not restart:
@@ -187,7 +193,7 @@ def evaluate_logs(data: str | Path, *, predictions: str | None = None, model=Non
         echo(f"resuming: {len(done)} frames already scored ({state_path})")
     ids = [f"{logs.logs[li].log_id}/{logs.logs[li].timestamps[fi]}" for li, fi in entries]
     todo = [e for e, i in zip(entries, ids) if i not in done]
-    loaded = _resolve_model(model, load, device, ego_precision) if todo else None
+    loaded = _resolve_model(model) if todo else None
 
     finished = sorted(done)
     mask_kinds: set[str] = set()
@@ -293,7 +299,6 @@ def _load_state(path: Path, evaluator: SceneFlowEvaluator, settings: dict) -> se
 
 def write_submission(data: str | Path, path: str | Path, version: str = "v2", *, predictions: str | None = None,
                      model=None, supervised: bool | None = None, flow_convention: str = "with_ego",
-                     device: str | None = None, ego_precision: str | None = None, load: Callable | None = None,
                      progress: bool = False):
     """Write the leaderboard archive ``path`` (.zip) of every log of ``data`` and validate it.
 
@@ -330,7 +335,7 @@ def write_submission(data: str | Path, path: str | Path, version: str = "v2", *,
     if predictions is not None:
         _check_predictions(logs, entries, predictions)
     prepare_parent(path)   # an existing folder at the path, or a file in its way, fails here
-    loaded = _resolve_model(model, load, device, ego_precision)
+    loaded = _resolve_model(model)
 
     writer = SubmissionV2Writer(path, is_supervised=supervised) if version == "v2" else SubmissionV1Writer(path)
     with writer:

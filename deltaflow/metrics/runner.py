@@ -1,8 +1,8 @@
 """Frames of preprocessed HDF5 logs with their predictions, for the evaluator and the archives.
 
 Predictions come from a dataset stored in each timestamp group (``--predictions NAME``; total flow
-by default, metres per frame, like ``flow``) or from a model (``deltaflow.load(source)``;
-``model.predict(frames, poses, ground_masks)`` with ``model.config.num_frames`` frames, history
+by default, metres per frame, like ``flow``) or from a loaded model (``deltaflow.load(source)``;
+``model.predict(frames, poses, ground_masks)`` with ``model.num_frames`` frames, history
 clamped to the first frame of the log as the training data does). Files are read with
 ``deltaflow.data.h5io`` and listed with ``deltaflow.data.index``.
 
@@ -90,7 +90,7 @@ def iter_frames(index: FrameIndex, entries: list[tuple[int, int]], predictions: 
         raise ValueError("give exactly one of a prediction dataset name or a model")
     if mask_mode not in MASK_MODES:
         raise ValueError(f"mask must be one of {MASK_MODES}, got {mask_mode!r}")
-    num_frames = None if model is None else int(model.config.num_frames)
+    num_frames = None if model is None else int(model.num_frames)
     readers: dict[int, LogReader] = {}
     windows: dict[int, dict] = {}   # per log: the sweeps of its last model window (read_window)
     flows_file = h5py.File(predictions, "r") if predictions is not None and is_prediction_file(predictions) else None

@@ -7,7 +7,9 @@ initialisation (``model.weights is None``) and says so in one log line.
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Callable
 
 import torch
 
@@ -19,15 +21,10 @@ from deltaflow.models.checkpoint import (
     read_checkpoint,
     split_checkpoint,
 )
+from deltaflow.models.reference import ego_note
 from deltaflow.models.registry import build_config, build_model
 
 log = logging.getLogger("deltaflow")
-
-REFERENCE_EGO_NOTE = ("ego motion in the reference's float32 arithmetic (ego_precision='reference'): its flow on "
-                      "every point, voxel assignments included")
-FLOAT64_EGO_NOTE = ("ego motion in float64 (ego_precision='float64'): differs from the reference's float32 by up to "
-                    "~3e-5 m, and a point that float32 puts in the neighbouring voxel gets a different residual; "
-                    "load with ego_precision='reference' to reproduce the reference on every point")
 
 
 def default_device() -> torch.device:
@@ -83,7 +80,7 @@ def load(source: str | Path, device: str | torch.device | None = None, **overrid
         load_state_strict(model, contents.state, path)
         quirks = list(contents.quirks)
         if contents.format == "reference" and hasattr(config, "ego_precision"):
-            quirks.append(REFERENCE_EGO_NOTE if config.ego_precision == "reference" else FLOAT64_EGO_NOTE)
+            quirks.append(ego_note(config.ego_precision))
         model.weights = Weights(path, contents.format, contents.reference_model, contents.epoch, tuple(quirks))
         log.info("%s", model.weights.report())
     else:
@@ -100,3 +97,27 @@ def load(source: str | Path, device: str | torch.device | None = None, **overrid
             log.warning("%s: random initialisation (model.weights is None); pass a checkpoint path for trained "
                         "weights", source)
     return model.to(dev).eval()
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """A model to load when it is needed: ``load(source, device=device, **overrides)``.
+
+    What ``deltaflow.metrics.evaluate_logs`` and ``write_submission`` take instead of a loaded model, so
+    that their input checks run (and a finished run resumes) before any model is loaded; ``overrides``
+    (e.g. ``ego_precision="reference"``) are validated by the model config, like ``load``'s."""
+
+    source: str | Path
+    device: str | torch.device | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    # Called with the loaded model (a command prints where its weights came from).
+    on_load: Callable[[Any], None] | None = field(default=None, compare=False, repr=False)
+
+    def load(self):
+        model = load(self.source, device=self.device, **self.overrides)
+        if self.on_load is not None:
+            self.on_load(model)
+        return model
+
+    def __str__(self) -> str:
+        return str(self.source)

@@ -9,11 +9,14 @@ from torch import nn
 
 from deltaflow.data.batch import FlowPrediction, Frames, offsets_from_counts
 from deltaflow.geometry import check_rigid
+from deltaflow.models.blocks.residual_flow import EgoCompensation
 from deltaflow.ops.threads import forward_threads
 
 
 class SceneFlowModel(nn.Module):
-    """Base class. Subclasses set ``self.config`` (with ``num_frames``) and implement ``forward``."""
+    """Base class. Subclasses set ``self.config`` (a ``ModelConfig``: ``num_frames``, and ``ego_precision``
+    for ego-compensated models) and implement ``forward``; calling the model checks the batch's frame count
+    against ``num_frames`` first."""
 
     config: object
     # Provenance of the trained weights (deltaflow.models.checkpoint.Weights); None = random initialisation.
@@ -35,13 +38,22 @@ class SceneFlowModel(nn.Module):
     def forward(self, frames: Frames) -> FlowPrediction:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def __call__(self, *args, **kwargs):
+    def __call__(self, frames: Frames, *args, **kwargs):
+        if frames.num_frames != self.num_frames:
+            exactly = (f"; {self.config.name} takes exactly 2 (P_t−1, P_t)"
+                       if getattr(self.config, "two_frame", False) else "")
+            raise ValueError(f"batch has {frames.num_frames} frames, model expects num_frames={self.num_frames}"
+                             f"{exactly}")
         # The thread policy (deltaflow/ops/threads.py): on the CPU, a forward runs on the cores that
         # other processes leave free; torch's thread count is restored when it returns.
         if self.device.type != "cpu":
-            return super().__call__(*args, **kwargs)
+            return super().__call__(frames, *args, **kwargs)
         with forward_threads():
-            return super().__call__(*args, **kwargs)
+            return super().__call__(frames, *args, **kwargs)
+
+    def ego_compensation(self, frames: Frames) -> EgoCompensation:
+        """``frames`` in the ego frame of P_t at the config's ``ego_precision`` (the one place a forward reads it)."""
+        return EgoCompensation(frames, self.config.ego_precision)
 
     def remember(self, out: FlowPrediction) -> None:
         """What ``predict`` keeps of its last call (``forward`` itself changes no state)."""

@@ -1,7 +1,8 @@
-"""Checkpoints: the reference's Lightning ``.ckpt`` files and deltaflow's own format.
+"""Checkpoints: reading any supported file, deltaflow's own format, and strict loading of weights.
 
-Reference files hold ``state_dict`` with the prefix ``model.`` and the resolved training config in
-``hyper_parameters.cfg`` (an OmegaConf object, so unpickling needs omegaconf and ``weights_only=False``).
+Lightning files (the reference's and deltaflow's trainer's) hold ``state_dict`` with the prefix ``model.``;
+the reference's keep the resolved training config in ``hyper_parameters.cfg`` (an OmegaConf object, so
+unpickling needs omegaconf and ``weights_only=False``), which deltaflow/models/reference.py translates.
 Checkpoints are pickles: load only files you trust. Loading is strict: any missing, unexpected or
 mis-shaped key is reported by name and the load fails.
 """
@@ -16,6 +17,7 @@ import torch
 import deltaflow
 from deltaflow.atomic_write import atomic_path
 from deltaflow.config import ConfigError
+from deltaflow.models.reference import model_config_from_reference
 
 FORMAT_KEY = "deltaflow_checkpoint_version"
 FORMAT_VERSION = 1
@@ -81,26 +83,6 @@ def _plain(obj: Any) -> Any:
     return obj
 
 
-def reference_model_config(cfg: dict[str, Any], path: Path, quirks: list[str]) -> tuple[str, dict[str, Any]]:
-    """(reference model name, our model-config dict) from a reference ``hyper_parameters.cfg``: the config
-    class registered under the reference's model name translates its ``model.target``
-    (``from_reference_target(target, cfg, quirks)``; ValueError = unusable)."""
-    from deltaflow.models.registry import config_class
-
-    model = cfg.get("model") or {}
-    target = dict(model.get("target") or {})
-    name = str(model.get("name", "")).lower()
-    if not target:
-        raise CheckpointError(f"{path}: hyper_parameters.cfg.model.target is missing: cannot rebuild the model")
-    cls = config_class(name)
-    if cls is None or not hasattr(cls, "from_reference_target"):
-        raise CheckpointError(f"{path}: reference model {name!r} is not supported by this loader")
-    try:
-        return name, cls.from_reference_target(target, cfg, quirks)
-    except ValueError as err:
-        raise CheckpointError(f"{path}: {err}") from None
-
-
 def split_checkpoint(raw: dict[str, Any], path: Path) -> CheckpointContents:
     """Model config, weights and provenance of any supported checkpoint."""
     if FORMAT_KEY in raw:
@@ -118,7 +100,10 @@ def split_checkpoint(raw: dict[str, Any], path: Path) -> CheckpointContents:
         return CheckpointContents(dict(ours["model"]), state, "deltaflow-lightning", epoch=epoch)
     if "cfg" in hp:
         quirks: list[str] = []
-        name, config = reference_model_config(_plain(hp["cfg"]), path, quirks)
+        try:
+            name, config = model_config_from_reference(_plain(hp["cfg"]), quirks)
+        except ValueError as err:
+            raise CheckpointError(f"{path}: {err}") from None
         return CheckpointContents(config, state, "reference", name, epoch, quirks)
     raise CheckpointError(f"{path}: hyper_parameters has neither 'cfg' (reference) nor "
                           f"'{LIGHTNING_CONFIG_KEY}' (deltaflow): cannot tell which model it holds")

@@ -1,11 +1,13 @@
-"""Configuration shared by the models; each model's own config sits with its model.
+"""Configuration shared by the models; each model's own config sits with its network.
 
+``ModelConfig``: what every model config has, ``num_frames`` (declared and validated here only; a model
+sets its default and whether it is a two-frame method as class variables).
 ``EgoCompensatedConfig``: how a model applies ego motion (every model moves frames into the ego frame of
 P_t). ``GridConfig``: the voxel grid of every voxel-based model.
 """
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from pydantic import Field, model_validator
 
@@ -13,7 +15,34 @@ from deltaflow.config import StrictModel
 from deltaflow.geometry import EgoPrecision
 
 
-class EgoCompensatedConfig(StrictModel):
+class ModelConfig(StrictModel):
+    """Base of every model config: ``num_frames``. (Each model's config adds ``name``, a ``Literal`` whose
+    default is the registry key.)"""
+
+    num_frames: int = Field(description="frames the model takes, oldest → newest (P_t last); ≥ 2, the model's "
+                                        "default when left out")
+    # A model's default number of frames, and whether it takes exactly P_t−1 and P_t.
+    default_num_frames: ClassVar[int] = 2
+    two_frame: ClassVar[bool] = False
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_num_frames(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "num_frames" not in data:
+            return {**data, "num_frames": cls.default_num_frames}
+        return data
+
+    @model_validator(mode="after")
+    def _check_num_frames(self):
+        if self.two_frame and self.num_frames != 2:
+            raise ValueError(f"{getattr(self, 'name', 'this model')} is a two-frame method (P_t−1, P_t): num_frames "
+                             f"must be 2, got {self.num_frames}; use deltaflow or flow4d for longer histories")
+        if self.num_frames < 2:
+            raise ValueError(f"num_frames must be ≥ 2 (P_t−1 and P_t), got {self.num_frames}")
+        return self
+
+
+class EgoCompensatedConfig(ModelConfig):
     ego_precision: EgoPrecision = Field(
         "float64",
         description=(
@@ -58,25 +87,3 @@ class GridConfig(EgoCompensatedConfig):
                     f"U-Net needs at least {fewest}: use a smaller voxel or a larger range"
                 )
         return self
-
-
-# The reference ΔFlow/Flow4D constructors' defaults, used when a checkpoint's config leaves them out.
-REFERENCE_VOXEL_SIZE = (0.2, 0.2, 0.2)
-REFERENCE_RANGE = (-51.2, -51.2, -2.2, 51.2, 51.2, 4.2)
-
-
-def reference_grid_fields(target: dict, cfg: dict) -> dict:
-    """``voxel_size`` and ``point_cloud_range`` of a reference ``cfg.model.target``: the target's, else the
-    run cfg's, else the reference constructor's defaults."""
-    return {"voxel_size": list(target.get("voxel_size", cfg.get("voxel_size", REFERENCE_VOXEL_SIZE))),
-            "point_cloud_range": list(target.get("point_cloud_range", cfg.get("point_cloud_range", REFERENCE_RANGE)))}
-
-
-def check_reference_grid(grid_feature_size, fields: dict) -> tuple[int, int, int]:
-    """Our grid (cells on x, y, z) of ``fields``; a ValueError when the reference's ``grid_feature_size``,
-    which sizes its sparse tensor whatever the range, disagrees with it."""
-    ours = GridConfig(**fields).grid_size
-    if grid_feature_size is not None and tuple(int(g) for g in grid_feature_size) != tuple(ours):
-        raise ValueError(f"grid_feature_size {list(grid_feature_size)} disagrees with range/voxel size (grid "
-                         f"{list(ours)}): the reference model would index outside its own sparse tensor")
-    return ours

@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 from deltaflow.atomic_write import atomic_path, write_text
 from deltaflow.sim.lidar import SweepReturns
 from deltaflow.sim.scene import Scene
-from deltaflow.sim.simulate import SimulatedLog
+from deltaflow.sim.simulated_log import SimulatedLog
 
 RASTER_CELL_M = 0.3
 

@@ -23,7 +23,8 @@ from tqdm import tqdm
 from deltaflow.atomic_write import atomic_path, write_text
 from deltaflow.geometry import inverse_se3, transform_points
 from deltaflow.sim.config import FRAME_INTERVAL_NS, SimConfig
-from deltaflow.sim.simulate import SimulatedLog, log_rng, simulate_log
+from deltaflow.sim.simulate import log_rng, simulate_log
+from deltaflow.sim.simulated_log import SimulatedLog
 
 # KITTI odometry sequence 00, calib.txt (published numbers): projection matrices and Tr (velo → cam0).
 KITTI_00_TR = np.array([

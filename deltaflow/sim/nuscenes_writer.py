@@ -34,7 +34,8 @@ from deltaflow.data.nuscenes.tables import sensor_to_ego
 from deltaflow.geometry import inverse_se3, transform_points
 from deltaflow.sim.config import LidarConfig, LidarUnitConfig, SimConfig
 from deltaflow.sim.lidar import LidarUnit, cast_sweep
-from deltaflow.sim.simulate import SimulatedLog, log_rng
+from deltaflow.sim.simulate import log_rng
+from deltaflow.sim.simulated_log import SimulatedLog
 from deltaflow.sim.scene import Scene
 from deltaflow.sim.streets import generate_street_scene
 

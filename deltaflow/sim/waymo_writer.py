@@ -34,18 +34,17 @@ from deltaflow.data.waymo.range_image import pixel_columns, pixel_points, pose_t
 from deltaflow.data.waymo.tfrecord import write_records
 from deltaflow.geometry import inverse_se3, transform_points
 from deltaflow.sim.lidar import SweepReturns
-from deltaflow.sim.simulate import SimulatedLog
+from deltaflow.sim.simulated_log import SimulatedLog
 
 # AV2 category of a simulated agent → Waymo label type (Waymo labels four classes; None = not labelled,
 # allowed only for agents that never move, whose points are then background with zero velocity).
-_V, _P, _C, _S = proto.TYPE_VEHICLE, proto.TYPE_PEDESTRIAN, proto.TYPE_CYCLIST, proto.TYPE_SIGN
 WAYMO_TYPE_OF_CATEGORY: dict[str, int | None] = {
     **dict.fromkeys(("REGULAR_VEHICLE", "LARGE_VEHICLE", "BUS", "BOX_TRUCK", "TRUCK", "TRUCK_CAB", "SCHOOL_BUS",
                      "ARTICULATED_BUS", "VEHICULAR_TRAILER", "RAILED_VEHICLE", "MESSAGE_BOARD_TRAILER",
-                     "TRAFFIC_LIGHT_TRAILER"), _V),
-    **dict.fromkeys(("PEDESTRIAN", "OFFICIAL_SIGNALER", "STROLLER", "WHEELCHAIR"), _P),
-    **dict.fromkeys(("BICYCLIST", "MOTORCYCLIST", "WHEELED_DEVICE", "WHEELED_RIDER"), _C),
-    **dict.fromkeys(("SIGN", "STOP_SIGN", "MOBILE_PEDESTRIAN_CROSSING_SIGN"), _S),
+                     "TRAFFIC_LIGHT_TRAILER"), proto.TYPE_VEHICLE),
+    **dict.fromkeys(("PEDESTRIAN", "OFFICIAL_SIGNALER", "STROLLER", "WHEELCHAIR"), proto.TYPE_PEDESTRIAN),
+    **dict.fromkeys(("BICYCLIST", "MOTORCYCLIST", "WHEELED_DEVICE", "WHEELED_RIDER"), proto.TYPE_CYCLIST),
+    **dict.fromkeys(("SIGN", "STOP_SIGN", "MOBILE_PEDESTRIAN_CROSSING_SIGN"), proto.TYPE_SIGN),
     **dict.fromkeys(("BICYCLE", "MOTORCYCLE", "BOLLARD", "CONSTRUCTION_CONE", "CONSTRUCTION_BARREL", "ANIMAL",
                      "DOG"), None),
 }

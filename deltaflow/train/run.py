@@ -164,7 +164,7 @@ def train(config: RunConfig, data_dir: str | Path | None, resume: str | Path | N
     if init is not None:
         echo(load_init_weights(module, init))
     if datamodule is None:
-        datamodule = SceneFlowDataModule(config.data, data_dir, module.model.config.num_frames,
+        datamodule = SceneFlowDataModule(config.data, data_dir, config.model.num_frames,
                                          seed=config.train.seed)
     datamodule.check_train_data(world_size(config))
     if progress is not None:

@@ -81,3 +81,24 @@ def _colour_wheel(ax, max_magnitude: float) -> None:
     ax.imshow(rgb, origin="lower", extent=(-1, 1, -1, 1))
     ax.set_title(f"flow\n(rim = {max_magnitude:.2f} m/frame)", fontsize=9)
     ax.axis("off")
+
+
+def save_sample_bev(path: str | Path, model, sample, method: str = "ΔFlow prediction") -> Path:
+    """The picture of one labelled dataset sample (``SceneFlowDataset`` item): ground-truth and predicted
+    residual flow (ego motion removed) of the non-ground points of P_{t−1}, side by side, titled with the
+    log, the frame and the mean EPE. ``model``: a loaded model (``predict`` on the sample's frames)."""
+    from deltaflow.geometry import ego_flow, relative_pose
+
+    frames = [f.points for f in sample.frames]
+    poses = [f.pose for f in sample.frames]
+    ground = [f.ground_mask for f in sample.frames]
+    pred = model.predict(frames, poses, ground)
+    ego = ego_flow(relative_pose(poses[-1], poses[-2]), frames[-2].astype(np.float64)).astype(np.float32)
+    keep = ~ground[-2]
+    pts = frames[-2][keep]
+    gt_res = (sample.labels.flow_total - ego)[keep]
+    pred_res = (pred - ego)[keep]
+    epe = np.linalg.norm(pred_res - gt_res, axis=1)
+    return save_bev(path, pts, {"ground truth (ego motion removed)": gt_res, method: pred_res},
+                    title=f"{sample.log_id}  frame {sample.frames[-2].timestamp}  — mean EPE {epe.mean():.3f} m "
+                          f"on {len(pts)} non-ground points")

@@ -363,3 +363,23 @@ def test_a_missing_predictions_file_is_not_read_as_a_dataset_name(data, tmp_path
     rc, _, err = run(capsys, "eval", data, "--predictions", str(tmp_path / "nope" / "flows.h5"))
     assert rc == 1
     assert_one_line(err, "eval", f"{tmp_path / 'nope' / 'flows.h5'}: no such predictions file", "deltaflow predict DATA")
+
+
+def test_python_api_takes_a_loaded_model_or_a_spec_loaded_when_needed(data, tmp_path):
+    """One route for a model: a loaded one, or a ModelSpec that is loaded after the checks and only if a
+    frame is left to score (its ego_precision override is part of the resume settings)."""
+    loads = []
+    spec = deltaflow.ModelSpec("ego-motion", device="cpu", overrides={"ego_precision": "reference"},
+                               on_load=loads.append)
+    with pytest.raises(ValueError, match="limit must be a whole number"):
+        deltaflow.metrics.evaluate_logs(data, model=spec, limit=0)
+    assert loads == []                                   # a slip fails before any model is loaded
+    first = deltaflow.metrics.evaluate_logs(data, model=spec, index="flow", out=tmp_path / "out")
+    assert len(loads) == 1 and loads[0].config.ego_precision == "reference"
+    assert first["settings"]["model"] == "ego-motion" and first["settings"]["ego_precision"] == "reference"
+    again = deltaflow.metrics.evaluate_logs(data, model=spec, index="flow", out=tmp_path / "out")
+    assert len(loads) == 1 and again["threeway"]["mean"] == first["threeway"]["mean"]   # resumed: no load
+    loaded = deltaflow.metrics.evaluate_logs(data, model=loads[0], index="flow")
+    assert loaded["threeway"]["mean"] == first["threeway"]["mean"] and "ego_precision" not in loaded["settings"]
+    with pytest.raises(TypeError, match="a loaded model .* or a model spec"):
+        deltaflow.metrics.evaluate_logs(data, model="ego-motion")

@@ -7,7 +7,7 @@ import pytest
 
 from deltaflow.cli.main import main
 from deltaflow.data.index import build_index
-from deltaflow.models.sequence import prediction_positions
+from deltaflow.inference.sequence import prediction_positions
 
 
 @pytest.fixture
@@ -41,7 +41,7 @@ def test_a_deltaflow_model_batched_equals_one_by_one(data, tmp_path):
     import torch
 
     import deltaflow
-    from deltaflow.models.sequence import predict_logs
+    from deltaflow.inference.sequence import predict_logs
 
     torch.manual_seed(0)
     model = deltaflow.load("deltaflow-cpu-small", device="cpu", num_frames=3)
@@ -69,7 +69,7 @@ def test_resume_keeps_finished_logs(data, tmp_path, capsys):
     assert main(["predict", str(data), "--model", "ego-motion", "-o", str(out), "--no-progress"]) == 0
     first = out.read_bytes()
     # A run killed after its first log leaves that log's part: a rerun reuses it.
-    from deltaflow.models import sequence
+    from deltaflow.inference import sequence
 
     parts = sequence._parts_dir(out)
     parts.mkdir()

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from deltaflow.data.av2 import AV2Log, GTOptions, compute_flow_labels
-from deltaflow.data.av2.convert import ground_mask
+from deltaflow.data.av2.convert import map_ground_mask as ground_mask
 from deltaflow.data.av2.official_f32 import ego1_SE3_ego0_f32
 from deltaflow.geometry import relative_pose
 

@@ -6,7 +6,7 @@ import pytest
 
 from deltaflow.data import schema
 from deltaflow.data.folder import FolderDataError, preprocess_folder, read_points, read_poses
-from deltaflow.data.ground_fit import fit_ground_plane, ground_mask_ransac
+from deltaflow.data.ground.fit import fit_ground_plane, ground_mask_ransac
 from deltaflow.data.h5io import open_log
 from deltaflow.geometry import relative_pose
 
@@ -136,7 +136,7 @@ def test_linefit_ground_in_any_frame_height(height, slope):
     """linefit finds sloped ground whatever the frame's height above it (ego frame at ground level or a
     sensor frame), and keeps walls and a car above it; the RANSAC plane as the fallback does too."""
     pytest.importorskip("linefit")
-    from deltaflow.data.ground_fit import ground_mask, resolve_ground_method
+    from deltaflow.data.ground import ground_mask, resolve_ground_method
 
     rng = np.random.default_rng(0)
     r, a = rng.uniform(3, 40, 20000), rng.uniform(-np.pi, np.pi, 20000)

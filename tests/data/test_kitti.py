@@ -163,3 +163,9 @@ def test_kitti_tr_is_the_published_extrinsic():
     # KITTI velodyne → cam0: the camera looks along the LiDAR's x axis, its y axis points down.
     np.testing.assert_allclose(KITTI_00_TR[:3, :3] @ [1, 0, 0], [0, 0, 1], atol=0.01)
     np.testing.assert_allclose(KITTI_00_TR[:3, :3] @ [0, 0, 1], [0, -1, 0], atol=0.01)
+
+
+def test_an_out_ending_in_a_slash_is_a_folder_whatever_its_name(sequence, tmp_path):
+    (result,) = preprocess_kitti(sequence, f"{tmp_path / 'o.h5'}/", progress=False, ground="none")
+    assert result["out"] == str(tmp_path / "o.h5" / "08.h5") and (tmp_path / "o.h5" / "08.h5").is_file()
+    assert preprocess_kitti(sequence, tmp_path / "x.h5", progress=False, shard=(1, 2)) == []   # shard 0's log

@@ -6,7 +6,7 @@ import torch
 
 from deltaflow.categories import CATEGORY_TO_INDEX
 from deltaflow.losses import LossConfig, build_loss
-from deltaflow.losses.common import speed_bucket, supervised_points
+from deltaflow.losses.common import speed_class, supervised_points
 from deltaflow.losses.deflow import deflow_loss_per_sample
 from tests.losses.helpers import make_case
 
@@ -15,7 +15,7 @@ CAR = CATEGORY_TO_INDEX["REGULAR_VEHICLE"]
 
 def test_speed_bucket_edges_are_inclusive_in_the_middle():
     v = torch.tensor([0.0, 0.39, 0.4, 1.0, 1.01, 30.0])
-    assert speed_bucket(v).tolist() == [0, 0, 1, 1, 2, 2]
+    assert speed_class(v).tolist() == [0, 0, 1, 1, 2, 2]
 
 
 def _four_speeds(sample=0, ego=(0.0, 0.0, 0.0)):

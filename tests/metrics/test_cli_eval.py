@@ -156,10 +156,10 @@ def test_writer_rejects_non_fifth_sweeps_and_leaves_no_partial_archive(tmp_path)
 
 
 class _RecordingModel:
-    """Stands in for ``deltaflow.load(...)``: records what it is given, predicts ego-motion flow."""
+    """Stands in for ``deltaflow.load(...)`` (``predict`` and ``num_frames``): records what it is given,
+    predicts ego-motion flow."""
 
-    class config:
-        num_frames = 4
+    num_frames = 4
 
     def __init__(self):
         self.calls = []

@@ -274,7 +274,7 @@ def test_model_history_stays_inside_a_segment(tmp_path):
     index = build_index(tmp_path)
 
     class Recorder:
-        config = type("C", (), {"num_frames": 4})()
+        num_frames = 4
         seen: dict = {}
 
         def predict(self, frames, poses, ground=None):

@@ -10,8 +10,8 @@ from deltaflow.data.batch import Frames, offsets_from_counts
 from deltaflow.geometry import ego_flow, relative_pose, se3_from_rt
 from deltaflow.models.base import frames_from_numpy
 from deltaflow.models.checkpoint import CheckpointError
-from deltaflow.models.deflow import DeFlow, DeFlowConfig
-from deltaflow.models.pillars import gather_pillars
+from deltaflow.models.networks.deflow import DeFlow, DeFlowConfig
+from deltaflow.models.blocks.pillars import gather_pillars
 from tests.models.reference_ckpt import reference_style_checkpoint
 
 SMALL_RANGE = (-6.4, -6.4, -3.0, 6.4, 6.4, 3.0)   # 64×64 pseudo-image of 0.2 m pillars
@@ -209,7 +209,7 @@ def test_reference_trainer_grid_of_a_non_square_pillar_grid_is_refused(tmp_path,
 
 
 def test_reference_deflow_with_linear_decoder_is_fastflow3d(tmp_path, fixtures_dir):
-    from deltaflow.models.fastflow3d import FastFlow3D, FastFlow3DConfig
+    from deltaflow.models.networks.fastflow3d import FastFlow3D, FastFlow3DConfig
 
     src = FastFlow3D(FastFlow3DConfig(point_cloud_range=SMALL_RANGE)).eval()
     target = {"decoder_option": "linear", "point_cloud_range": list(SMALL_RANGE), "grid_feature_size": [64, 64, 1],

@@ -8,7 +8,7 @@ import torch
 import deltaflow
 from deltaflow.config import ConfigError
 from deltaflow.models.checkpoint import CheckpointError, save_checkpoint
-from deltaflow.models.deltaflow import DeltaFlow, DeltaFlowConfig
+from deltaflow.models.networks.deltaflow import DeltaFlow, DeltaFlowConfig
 
 
 def n_params(model):
@@ -199,7 +199,7 @@ class TestBadInput:
 
 def test_history_moves_into_the_ego_frame_of_p_t_which_stays_as_given():
     from deltaflow.models.base import frames_from_numpy
-    from deltaflow.models.residual_flow import frames_in_latest_ego
+    from deltaflow.models.blocks.residual_flow import EgoCompensation
 
     rng = np.random.default_rng(0)
     pts = [rng.uniform(-50, 50, (100, 3)).astype(np.float32) for _ in range(3)]
@@ -210,7 +210,8 @@ def test_history_moves_into_the_ego_frame_of_p_t_which_stays_as_given():
         T[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
         T[:3, 3] = [1000.0 + 3 * i, -500.0 + i, 0.2 * i]  # world coordinates far from the origin
         poses.append(T)
-    moved, rel = frames_in_latest_ego(frames_from_numpy(pts, poses, None, 3))
+    ego = EgoCompensation(frames_from_numpy(pts, poses, None, 3), "float64")
+    moved, rel = ego.points, ego.rel
     assert torch.equal(moved[-1], torch.from_numpy(pts[-1]))  # bit for bit: no inv(pose_t)·pose_t rounding
     assert torch.equal(rel[0, -1], torch.eye(4, dtype=torch.float64))
     for f in range(2):  # T = inv(pose_t)·pose_f applied in float64, then rounded to float32

@@ -6,7 +6,7 @@ import torch
 import deltaflow
 from deltaflow.geometry import ego_flow, relative_pose
 from deltaflow.metrics import SceneFlowEvaluator
-from deltaflow.models.ego_motion import EgoMotionConfig, EgoMotionFlow
+from deltaflow.models.networks.ego_motion import EgoMotionConfig, EgoMotionFlow
 
 
 def test_predicts_exactly_the_ego_flow_on_the_real_pair(reference_frame):

@@ -5,8 +5,8 @@ import torch
 
 import deltaflow
 from deltaflow.models.base import frames_from_numpy
-from deltaflow.models.fastflow3d import FastFlow3D, FastFlow3DConfig
-from deltaflow.models.unet2d import FastFlow3DUNet
+from deltaflow.models.networks.fastflow3d import FastFlow3D, FastFlow3DConfig
+from deltaflow.models.blocks.unet2d import FastFlow3DUNet
 from tests.models.test_deflow import (  # noqa: F401 - one_thread is a fixture
     SMALL_RANGE, batch_of, make_pair, n_params, one_thread, randomize_batchnorm)
 

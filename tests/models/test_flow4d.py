@@ -12,8 +12,8 @@ from deltaflow.data.batch import FlowLabels
 from deltaflow.losses import build_loss
 from deltaflow.models.base import frames_from_numpy
 from deltaflow.models.checkpoint import CheckpointError
-from deltaflow.models.residual_flow import frames_in_latest_ego
-from deltaflow.models.flow4d import Flow4D, Flow4DConfig
+from deltaflow.models.blocks.residual_flow import EgoCompensation
+from deltaflow.models.networks.flow4d import Flow4D, Flow4DConfig
 from deltaflow.ops.voxelize import voxelize
 from tests.models.reference_ckpt import reference_style_checkpoint
 
@@ -132,7 +132,7 @@ def test_frames_stacked_on_time_axis_in_numeric_order():
         out = model(batch)
     coords = out.extras["coords_4d"]
     assert sorted(torch.unique(coords[:, -1]).tolist()) == list(range(F))
-    moved, _ = frames_in_latest_ego(batch)
+    moved = EgoCompensation(batch, "float64").points
     c = model.config
     total = 0
     for f in range(F):

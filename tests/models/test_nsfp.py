@@ -8,7 +8,7 @@ import deltaflow
 from deltaflow.geometry import se3_from_rt
 from deltaflow.metrics import SceneFlowEvaluator
 from deltaflow.models.base import frames_from_numpy
-from deltaflow.models.nsfp import NSFP, EarlyStopping, NSFPConfig, nearest_index, optimisation_report, truncated_chamfer
+from deltaflow.models.networks.nsfp import NSFP, EarlyStopping, NSFPConfig, nearest_index, optimisation_report, truncated_chamfer
 from tests.models.test_deflow import one_thread  # noqa: F401 - fixture
 
 pytestmark = pytest.mark.usefixtures("one_thread")

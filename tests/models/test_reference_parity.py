@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 
 import deltaflow
 from deltaflow.models.base import frames_from_numpy
-from deltaflow.models.residual_flow import frames_in_latest_ego
+from deltaflow.models.blocks.residual_flow import EgoCompensation
 from deltaflow.ops.voxelize import linear_keys
 
 TOL = 1e-4
@@ -64,8 +64,8 @@ def voxel_flips(fx, config) -> np.ndarray:
     """Points of the history frames (in P_t's frame, reference arithmetic) whose voxel under float64 ego
     motion differs from their voxel under the reference's float32 arithmetic."""
     batch = frames_from_numpy(fx.frames, fx.poses, None, len(fx.frames))
-    f64, _ = frames_in_latest_ego(batch, "float64")
-    ref, _ = frames_in_latest_ego(batch, "reference")
+    f64 = EgoCompensation(batch, "float64").points
+    ref = EgoCompensation(batch, "reference").points
     size = np.asarray(config.voxel_size, np.float32)
     lo = np.asarray(config.point_cloud_range[:3], np.float32)
     out = []
@@ -97,7 +97,7 @@ def test_reference_mode_equals_the_reference_on_every_point(fx):
     with torch.no_grad():
         out = model(frames_from_numpy(fx.frames, fx.poses, None, len(fx.frames)))
     # The reference's own ego compensation, bit for bit: history frames and ego flow.
-    moved, _ = frames_in_latest_ego(frames_from_numpy(fx.frames, fx.poses, None, len(fx.frames)), "reference")
+    moved = EgoCompensation(frames_from_numpy(fx.frames, fx.poses, None, len(fx.frames)), "reference").points
     for i, m in enumerate(fx.moved):
         if m is not None:
             assert np.array_equal(moved[i].numpy(), m), f"moved_frame{i}"
@@ -126,7 +126,7 @@ def test_float64_default_differs_only_near_voxel_flips(fx):
         assert not over.any(), f"{int(over.sum())} points over {TOL} m without any voxel flip"
         return
     batch = frames_from_numpy(fx.frames, fx.poses, None, len(fx.frames))
-    p_prev = frames_in_latest_ego(batch, "reference")[0][-2].numpy()
+    p_prev = EgoCompensation(batch, "reference").points[-2].numpy()
     dist, _ = cKDTree(flips).query(p_prev[over])
     assert 1 <= over.sum() <= 50 * len(flips)
     assert dist.max() < 1.0, "a point far from every voxel flip differs from the reference"
@@ -191,7 +191,7 @@ def test_flow4d_intermediates(fixtures_dir):
 def test_state_dicts_equal_the_reference_checkpoints(fixtures_dir):
     """Our model built from each checkpoint's config has exactly the reference's keys and shapes; FastFlow3D
     shares DeFlow's pillar encoder and U-Net."""
-    from deltaflow.models.fastflow3d import FastFlow3D
+    from deltaflow.models.networks.fastflow3d import FastFlow3D
 
     for name in FIXTURES:
         f = Fixture(fixtures_dir, name)

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 import deltaflow
-from deltaflow.models.deltaflow import DeltaFlow, DeltaFlowConfig
+from deltaflow.models.networks.deltaflow import DeltaFlow, DeltaFlowConfig
 
 
 @pytest.fixture(scope="module")

@@ -134,7 +134,7 @@ def test_dispatch_float32_cpu_shapes_and_the_torch_fallback(monkeypatch):
 
 def test_a_network_trains_the_same_on_both_kernels():
     """A small MinkUNet, train mode (batch statistics): output and every weight's gradient on both paths."""
-    from deltaflow.models.minkunet import MinkUNet
+    from deltaflow.models.blocks.minkunet import MinkUNet
     from deltaflow.ops.sparse_tensor import SparseTensor
 
     torch.manual_seed(0)

@@ -40,7 +40,7 @@ class TinyFlow(nn.Module):
                               num_delta_voxels=len(p))
 
 
-register("tiny_test", TinyConfig, TinyFlow)
+register(TinyConfig, TinyFlow)
 
 TINY_MODEL = {"name": "tiny_test", "num_frames": 2}
 

@@ -5,7 +5,7 @@ import pytest
 
 from deltaflow.cli.main import main
 from deltaflow.config import ConfigError, list_presets, load_preset_dict
-from deltaflow.models.deltaflow import DeltaFlowConfig
+from deltaflow.models.networks.deltaflow import DeltaFlowConfig
 from deltaflow.train.config import load_run_config
 
 

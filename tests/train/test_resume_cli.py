@@ -207,7 +207,7 @@ def test_init_starts_a_new_training_from_the_weights(preset, simulated_training_
 
 def test_init_with_another_model_is_refused(preset, simulated_training_data, tmp_path, capsys):
     from deltaflow.models.checkpoint import save_checkpoint
-    from deltaflow.models.ego_motion import EgoMotionConfig, EgoMotionFlow
+    from deltaflow.models.networks.ego_motion import EgoMotionConfig, EgoMotionFlow
 
     other = save_checkpoint(EgoMotionFlow(EgoMotionConfig()), tmp_path / "ego.pt")
     assert _train(preset, simulated_training_data, "a", init=str(other)) == 1

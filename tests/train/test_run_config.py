@@ -7,7 +7,7 @@ import pytest
 
 from deltaflow.config import ConfigError
 from deltaflow.data.augment import AugmentConfig
-from deltaflow.models.deltaflow import DeltaFlowConfig
+from deltaflow.models.networks.deltaflow import DeltaFlowConfig
 from deltaflow.train.config import RunConfig, load_run_config
 
 

@@ -2,10 +2,10 @@
 from __future__ import annotations
 
 from deltaflow.data.av2.log import AV2Log, AV2LogError, Cuboids, LidarSweep
-from deltaflow.data.av2.ground import GroundHeightMap
+from deltaflow.data.ground.raster import HeightRaster
 from deltaflow.data.av2.flow import AV2PairLabels, GTOptions, compute_flow_labels
 
 __all__ = [
-    "AV2Log", "AV2LogError", "Cuboids", "LidarSweep", "GroundHeightMap", "AV2PairLabels", "GTOptions",
+    "AV2Log", "AV2LogError", "Cuboids", "LidarSweep", "HeightRaster", "AV2PairLabels", "GTOptions",
     "compute_flow_labels",
 ]

@@ -1,4 +1,5 @@
-"""One raw AV2 log → one HDF5 file (arrays per sweep, labels per consecutive pair).
+"""One raw AV2 log → one HDF5 file (arrays per sweep, labels per consecutive pair): the AV2 reader's own
+parsing, map ground and label rule; the shared steps are :mod:`deltaflow.data.ingest.writer`'s.
 
 A gap in the sweeps (an interval over 1.5 × the median) splits the log into segments
 (:mod:`deltaflow.data.checks`): the last sweep before a gap gets no labels, like the last sweep of
@@ -8,7 +9,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import Callable
 
 import numpy as np
 import pyarrow.feather as feather
@@ -18,36 +19,15 @@ from deltaflow.data import schema
 from deltaflow.data.av2.flow import GTOptions, compute_flow_labels
 from deltaflow.data.av2.log import AV2Log, AV2LogError
 from deltaflow.data.av2.official_f32 import city_SE3_ego_f32, ego1_SE3_ego0_f32, transform_points_f32
-from deltaflow.data.h5io import LogWriter, segment_starts_attr
-from deltaflow.data.pose_check import pair_positions, verify_poses
-from deltaflow.geometry import relative_pose, transform_points
+from deltaflow.data.ground import GroundFit
+from deltaflow.data.ingest.attrs import LogAttrs
+from deltaflow.data.ingest.frames import Frame, LogPlan
+from deltaflow.data.ingest.writer import LogResult, write_log
+from deltaflow.geometry import transform_points
 
 logger = logging.getLogger(__name__)
 
 NOMINAL_FRAME_RATE_HZ = 10.0  # AV2 sensor logs are 10 Hz (sweeps ≈100 ms apart)
-
-
-class ConvertResult(NamedTuple):
-    frames: int
-    points: int
-    segments: int  # 1 unless gaps in the sweeps split the log
-
-
-def file_attrs(log: AV2Log, options: GTOptions, frame_rate_hz: float, with_eval_mask: bool) -> dict:
-    stamps = log.lidar_timestamps
-    return {
-        schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION,
-        schema.ATTR_FRAME: "ego",
-        schema.ATTR_UNITS: "m",
-        schema.ATTR_FRAME_RATE: float(frame_rate_hz),
-        schema.ATTR_SOURCE: f"argoverse2-sensor:{log.log_id}",
-        schema.ATTR_GT_OPTIONS: options.model_dump_json(),
-        schema.ATTR_SOURCE_NUM_SWEEPS: len(stamps),
-        schema.ATTR_MEASURED_INTERVAL_S: float(np.median(np.diff(stamps)) / 1e9) if len(stamps) > 1 else 0.0,
-        schema.ATTR_HAS_EVAL_MASK: bool(with_eval_mask),
-        schema.ATTR_SEGMENT_STARTS: segment_starts_attr([stamps[i] for i in log.timing.starts]),
-        "deltaflow_version": deltaflow.__version__,
-    }
 
 
 def read_eval_mask(masks_dir: Path, log_id: str, timestamp_ns: int, num_points: int) -> np.ndarray | None:
@@ -64,7 +44,8 @@ def read_eval_mask(masks_dir: Path, log_id: str, timestamp_ns: int, num_points: 
     return mask
 
 
-def ground_mask(log: AV2Log, ground_map, points_ego: np.ndarray, timestamp_ns: int, options: GTOptions) -> np.ndarray:
+def map_ground_mask(log: AV2Log, ground_map, points_ego: np.ndarray, timestamp_ns: int, options: GTOptions) -> np.ndarray:
+    """The map raster's ground, the points moved to the city frame in the official loader's arithmetic."""
     q, t = log.pose_qt(timestamp_ns)
     if options.arithmetic == "official":
         points_city = transform_points_f32(city_SE3_ego_f32(q, t), points_ego)
@@ -82,7 +63,7 @@ def convert_log(
     on_frame: Callable[[], None] | None = None,
     compression: str | None = None,
     trust_poses: bool = False,
-) -> ConvertResult:
+) -> LogResult:
     """Write ``out_path`` for one log. Raises AV2LogError (nothing written), also for poses that do not fit
     the sweeps (:mod:`deltaflow.data.pose_check`) unless ``trust_poses``."""
     options = options or GTOptions()
@@ -94,59 +75,46 @@ def convert_log(
             f"a log needs at least two sweeps"
         )
     masks_dir = None if eval_masks_dir is None else Path(eval_masks_dir)
-    # Validate every input before writing anything.
-    timing = log.timing
+    timing = log.timing          # validate every input before writing anything
     log.check_poses()
-    pairs = pair_positions(len(stamps), timing.has_successor)
-    verify_poses(lambda i: log.read_sweep(stamps[i]).points_ego, np.stack([log.city_SE3_ego(t) for t in stamps]),
-                 pairs, names=stamps, where=f"log {log.log_id}", trust=trust_poses, error=AV2LogError)
+    poses = np.stack([log.city_SE3_ego(t) for t in stamps])
     ground_map = log.ground_map()
     tracks = {u: i + 1 for i, u in enumerate(log.track_uuids)}
-
-    attrs = file_attrs(log, options, frame_rate_hz, masks_dir is not None)
-    measured = attrs[schema.ATTR_MEASURED_INTERVAL_S]
+    measured = timing.nominal_interval / 1e9
     if abs(measured * frame_rate_hz - 1.0) > 0.2:
         logger.warning("log %s: sweeps are %.4f s apart but the nominal frame rate is %.2f Hz (pass frame_rate_hz)",
                        log.log_id, measured, frame_rate_hz)
-    frames = points = 0
-    with LogWriter(out_path, attrs, compression=compression) as writer:
-        sweep = log.read_sweep(stamps[0])
+
+    def frames():
         for i, ts in enumerate(stamps):
-            nxt = log.read_sweep(stamps[i + 1]) if i + 1 < len(stamps) else None
-            pose = log.city_SE3_ego(ts)
+            sweep = log.read_sweep(ts)
             arrays = {
-                schema.LIDAR: sweep.points_ego,
-                schema.GROUND_MASK: ground_mask(log, ground_map, sweep.points_ego, ts, options),
-                schema.POSE: pose,
                 # laser_number 0-31 = up lidar (id 0), 32-63 = down lidar (id 1)
                 schema.LIDAR_ID: (sweep.laser_number >= 32).astype(np.uint8),
                 schema.LIDAR_DT: (sweep.offset_ns.astype(np.float64) / 1e9).astype(np.float32),
             }
-            if nxt is not None and timing.has_successor(i):  # never a pair across a gap
-                pose1 = log.city_SE3_ego(nxt.timestamp_ns)
-                if options.arithmetic == "official":
-                    T_labels = ego1_SE3_ego0_f32(*log.pose_qt(ts), *log.pose_qt(nxt.timestamp_ns))
-                else:
-                    T_labels = relative_pose(pose1, pose)
-                labels = compute_flow_labels(
-                    sweep.points_ego, log.cuboids(ts), log.cuboids(nxt.timestamp_ns), T_labels, tracks, options,
-                    city_SE3_ego0=pose, city_SE3_ego1=pose1,
-                )
-                arrays.update({
-                    schema.FLOW: labels.flow_total,
-                    schema.FLOW_IS_VALID: labels.is_valid,
-                    schema.FLOW_CATEGORY: labels.category,
-                    schema.FLOW_INSTANCE: labels.instance,
-                    schema.EGO_MOTION: relative_pose(pose1, pose),  # float64 ego1_SE3_ego0
-                })
             if masks_dir is not None:
                 mask = read_eval_mask(masks_dir, log.log_id, ts, len(sweep.points_ego))
                 if mask is not None:
                     arrays[schema.EVAL_MASK] = mask
-            writer.add_frame(ts, arrays)
-            frames += 1
-            points += len(sweep.points_ego)
-            if on_frame is not None:
-                on_frame()
-            sweep = nxt
-    return ConvertResult(frames, points, timing.num_segments)
+            yield Frame(sweep.points_ego, poses[i], arrays, data=ts,
+                        ground=map_ground_mask(log, ground_map, sweep.points_ego, ts, options))
+
+    def labels(cur: Frame, nxt: Frame, arrays: dict) -> dict:
+        ts, ts1 = cur.data, nxt.data
+        if options.arithmetic == "official":
+            T_labels = ego1_SE3_ego0_f32(*log.pose_qt(ts), *log.pose_qt(ts1))
+        else:
+            T_labels = arrays[schema.EGO_MOTION]
+        labels = compute_flow_labels(cur.points, log.cuboids(ts), log.cuboids(ts1), T_labels, tracks, options,
+                                     city_SE3_ego0=cur.pose, city_SE3_ego1=nxt.pose)
+        return {schema.FLOW: labels.flow_total, schema.FLOW_IS_VALID: labels.is_valid,
+                schema.FLOW_CATEGORY: labels.category, schema.FLOW_INSTANCE: labels.instance}
+
+    attrs = LogAttrs(source=f"argoverse2-sensor:{log.log_id}", gt_options=options.model_dump_json(),
+                     source_num_sweeps=len(stamps), frame_rate_hz=float(frame_rate_hz),
+                     has_eval_mask=masks_dir is not None, extra={"deltaflow_version": deltaflow.__version__})
+    plan = LogPlan(where=f"log {log.log_id}", error=AV2LogError, stamps=stamps, keys=stamps, names=stamps,
+                   time_unit="ns", attrs=attrs, frames=frames, ground=GroundFit("none"), labels=labels,
+                   check_points=lambda i: log.read_sweep(stamps[i]).points_ego, poses=poses, timing=timing)
+    return write_log(plan, out_path, trust_poses=trust_poses, compression=compression, on_frame=on_frame)

@@ -290,6 +290,6 @@ class AV2Log:
 
     # --- map -------------------------------------------------------------------------------
     def ground_map(self):
-        from deltaflow.data.av2.ground import GroundHeightMap
+        from deltaflow.data.ground.raster import HeightRaster
 
-        return GroundHeightMap.from_map_dir(self.log_dir / "map", self.log_id)
+        return HeightRaster.from_av2_map_dir(self.log_dir / "map", self.log_id)

@@ -14,19 +14,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import Callable
 
 import numpy as np
 
 import deltaflow
 from deltaflow.data import schema
 from deltaflow.data.checks import check_coordinates, sweep_timing
-from deltaflow.data.ground_fit import ground_mask, resolve_ground_method
-from deltaflow.data.h5io import LogWriter, segment_starts_attr
+from deltaflow.data.ground import GroundFit, resolve_ground_method
+from deltaflow.data.ingest.attrs import LogAttrs
+from deltaflow.data.ingest.frames import TIME_UNITS, Frame, LogPlan
+from deltaflow.data.ingest.writer import LogResult, write_log
 from deltaflow.data.nuscenes.flow import NuScenesGTOptions, compute_flow_labels, ego_return_mask
 from deltaflow.data.nuscenes.tables import Box, NuScenesError, Sweep, read_pcd_bin, sensor_to_ego
-from deltaflow.data.pose_check import pair_positions, verify_poses
-from deltaflow.geometry import relative_pose
 
 FRAME_RATE_HZ = 10.0
 MIN_SPACING_US = 75_000      # kept sweeps are ≥ 75 ms apart: every second one of a 20 Hz stream
@@ -44,13 +44,6 @@ class ScenePlan:
     sweeps: list[Sweep]                                  # every LIDAR_TOP sweep, time order
     boxes: dict[str, list[Box]] = field(default_factory=dict)   # keyframe sample token → its boxes
     instance_ids: dict[str, int] = field(default_factory=dict)  # instance token → 1-based id
-
-
-class ConvertResult(NamedTuple):
-    frames: int
-    points: int
-    segments: int
-    labelled: int
 
 
 def resample_10hz(timestamps_us: list[int], is_key_frame: list[bool]) -> list[int]:
@@ -75,24 +68,6 @@ def resample_10hz(timestamps_us: list[int], is_key_frame: list[bool]) -> list[in
     return kept
 
 
-def file_attrs(plan: ScenePlan, stamps: list[int], starts: tuple[int, ...], options: NuScenesGTOptions) -> dict:
-    return {
-        schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION,
-        schema.ATTR_FRAME: "ego",
-        schema.ATTR_UNITS: "m",
-        schema.ATTR_FRAME_RATE: FRAME_RATE_HZ,
-        schema.ATTR_SOURCE: f"nuscenes-{plan.version}:{plan.name}",
-        schema.ATTR_GT_OPTIONS: options.model_dump_json(),
-        schema.ATTR_SOURCE_NUM_SWEEPS: len(plan.sweeps),
-        schema.ATTR_MEASURED_INTERVAL_S: float(np.median(np.diff(stamps)) / 1e6) if len(stamps) > 1 else 0.0,
-        schema.ATTR_HAS_EVAL_MASK: True,
-        schema.ATTR_SEGMENT_STARTS: segment_starts_attr([stamps[i] for i in starts]),
-        ATTR_TIMESTAMP_UNIT: "us",
-        ATTR_SPLIT: plan.split,
-        "deltaflow_version": deltaflow.__version__,
-    }
-
-
 def read_frame(sweep: Sweep, options: NuScenesGTOptions) -> np.ndarray:
     """Ego-frame float32 points of a sweep, checked, the ego's own returns removed when asked."""
     rows = read_pcd_bin(sweep.path)
@@ -106,53 +81,48 @@ def read_frame(sweep: Sweep, options: NuScenesGTOptions) -> np.ndarray:
 
 
 def convert_scene(plan: ScenePlan, out_path: str | Path, options: NuScenesGTOptions | None = None,
-                  on_frame: Callable[[], None] | None = None, trust_poses: bool = False) -> ConvertResult:
+                  on_frame: Callable[[], None] | None = None, trust_poses: bool = False) -> LogResult:
     """Write ``out_path`` for one scene; raises NuScenesError (nothing written) on bad input, also for poses
     that do not fit the sweeps (:mod:`deltaflow.data.pose_check`) unless ``trust_poses``."""
     options = options or NuScenesGTOptions()
     method = resolve_ground_method(options.ground)
     where = f"scene {plan.name}"
     all_stamps = [s.timestamp_us for s in plan.sweeps]
-    sweep_timing(all_stamps, lambda i: str(plan.sweeps[i].path), lambda dt: f"{dt / 1000:.1f} ms", where,
+    sweep_timing(all_stamps, lambda i: str(plan.sweeps[i].path), TIME_UNITS["us"][0], where,
                  error=NuScenesError)   # duplicated or disordered sweeps are errors
     kept = resample_10hz(all_stamps, [s.is_key_frame for s in plan.sweeps])
     if len(kept) < 2:
         raise NuScenesError(f"{where}: {len(kept)} sweep(s) from its first keyframe on: no frame pair")
     sweeps = [plan.sweeps[i] for i in kept]
     stamps = [s.timestamp_us for s in sweeps]
-    timing = sweep_timing(stamps, lambda i: str(sweeps[i].path), lambda dt: f"{dt / 1000:.1f} ms", where,
-                          error=NuScenesError)
+    timing = sweep_timing(stamps, lambda i: str(sweeps[i].path), TIME_UNITS["us"][0], where, error=NuScenesError)
     for s in sweeps:                                 # fail before writing anything
         if not s.path.is_file():
             raise NuScenesError(f"{s.path}: missing LIDAR_TOP point file (sample_data {s.token} of {where})")
-    verify_poses(lambda i: read_frame(sweeps[i], options), np.stack([s.world_SE3_ego for s in sweeps]),
-                 pair_positions(len(sweeps), timing.has_successor), names=[s.path.name for s in sweeps], where=where,
-                 trust=trust_poses, error=NuScenesError)
-    frames = points_total = labelled = 0
-    with LogWriter(out_path, file_attrs(plan, stamps, timing.starts, options)) as writer:
-        points = read_frame(sweeps[0], options)
-        for i, sweep in enumerate(sweeps):
-            nxt = read_frame(sweeps[i + 1], options) if timing.has_successor(i) else None
-            ground, _ = ground_mask(points, method, options.ground_threshold_m)
-            arrays = {schema.LIDAR: points, schema.GROUND_MASK: ground, schema.POSE: sweep.world_SE3_ego}
-            if nxt is not None and sweep.is_key_frame:
-                nxt_sweep = sweeps[i + 1]
-                labels = compute_flow_labels(points, sweep.world_SE3_ego, nxt_sweep.world_SE3_ego, sweep.timestamp_us,
-                                             nxt_sweep.timestamp_us, plan.boxes.get(sweep.sample_token, []),
-                                             plan.instance_ids, options)
-                arrays.update({
-                    schema.FLOW: labels["flow"], schema.FLOW_IS_VALID: labels["is_valid"],
-                    schema.FLOW_CATEGORY: labels["category"], schema.FLOW_INSTANCE: labels["instance"],
-                    schema.EGO_MOTION: relative_pose(nxt_sweep.world_SE3_ego, sweep.world_SE3_ego),
-                    schema.EVAL_MASK: ~ground,
-                })
-                labelled += 1
-            writer.add_frame(sweep.timestamp_us, arrays)
-            frames += 1
-            points_total += len(points)
-            if on_frame is not None:
-                on_frame()
-            if nxt is None and i + 1 < len(sweeps):
-                nxt = read_frame(sweeps[i + 1], options)     # the first frame of the next segment
-            points = nxt
-    return ConvertResult(frames, points_total, timing.num_segments, labelled)
+
+    def frames():
+        for s in sweeps:
+            yield Frame(read_frame(s, options), s.world_SE3_ego, data=s)
+
+    def labels(cur: Frame, nxt: Frame, arrays: dict) -> dict | None:
+        """Keyframes only (nuScenes annotates 2 Hz); the frames between get no pair datasets at all."""
+        sweep, nxt_sweep = cur.data, nxt.data
+        if not sweep.is_key_frame:
+            return None
+        labels = compute_flow_labels(cur.points, sweep.world_SE3_ego, nxt_sweep.world_SE3_ego, sweep.timestamp_us,
+                                     nxt_sweep.timestamp_us, plan.boxes.get(sweep.sample_token, []),
+                                     plan.instance_ids, options)
+        return {schema.FLOW: labels["flow"], schema.FLOW_IS_VALID: labels["is_valid"],
+                schema.FLOW_CATEGORY: labels["category"], schema.FLOW_INSTANCE: labels["instance"],
+                schema.EVAL_MASK: ~arrays[schema.GROUND_MASK]}
+
+    attrs = LogAttrs(source=f"nuscenes-{plan.version}:{plan.name}", gt_options=options.model_dump_json(),
+                     source_num_sweeps=len(plan.sweeps), frame_rate_hz=FRAME_RATE_HZ, has_eval_mask=True,
+                     extra={ATTR_TIMESTAMP_UNIT: "us", ATTR_SPLIT: plan.split,
+                            "deltaflow_version": deltaflow.__version__})
+    log = LogPlan(where=where, error=NuScenesError, stamps=stamps, keys=stamps, names=[s.path.name for s in sweeps],
+                  time_unit="us", attrs=attrs, frames=frames,
+                  ground=GroundFit(method, options.ground_threshold_m, vary_seed=False), labels=labels,
+                  check_points=lambda i: read_frame(sweeps[i], options),
+                  poses=np.stack([s.world_SE3_ego for s in sweeps]), timing=timing)
+    return write_log(log, out_path, trust_poses=trust_poses, on_frame=on_frame)

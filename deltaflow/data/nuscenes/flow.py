@@ -33,7 +33,7 @@ class NuScenesGTOptions(StrictModel):
     box_scale_lw: float = Field(1.1, gt=0.0)
     box_scale_h: float = Field(1.0, gt=0.0)
     min_box_points: int = Field(5, ge=0)        # boxes with num_lidar_pts ≤ this: their points are not valid
-    ground: str = "linefit"                     # linefit | ransac | none (deltaflow.data.ground_fit)
+    ground: str = "linefit"                     # linefit | ransac | none (deltaflow.data.ground)
     ground_threshold_m: float = Field(0.3, ge=0.0)
     remove_ego_returns: bool = True             # drop returns off the ego's own roof (the reference's box)
 

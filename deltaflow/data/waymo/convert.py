@@ -23,13 +23,13 @@ in the same segment also the labels of the pair (t, t+1):
   ``instance_margin_m``), 1-based in order of first appearance of its track id (0 = none).
 * ground: a ZeroFlow-layout raster ``<maps>/<segment>/ground_height.npy`` + ``se2.json`` where there
   is one (the reference's rule: |z − h| ≤ 0.4 m or z < h, world frame + map_pose_offset), else linefit.
+* The shared steps (checks, ground fit, the poses check, the file) are :mod:`deltaflow.data.ingest.writer`'s.
 """
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
-from typing import Callable, Iterator, Literal, NamedTuple
+from typing import Callable, Iterator, Literal
 
 import numpy as np
 
@@ -37,10 +37,11 @@ import deltaflow
 from deltaflow.categories import CATEGORY_TO_INDEX
 from deltaflow.config import StrictModel
 from deltaflow.data import schema
-from deltaflow.data.checks import check_coordinates, sweep_timing
-from deltaflow.data.ground_fit import ground_mask as fit_ground, resolve_ground_method
-from deltaflow.data.h5io import LogWriter, segment_starts_attr
-from deltaflow.data.pose_check import pair_positions, verify_poses
+from deltaflow.data.ground import GroundFit, resolve_ground_method
+from deltaflow.data.ground.raster import HeightRaster
+from deltaflow.data.ingest.attrs import LogAttrs
+from deltaflow.data.ingest.frames import Frame, LogPlan
+from deltaflow.data.ingest.writer import LogResult, write_log
 from deltaflow.data.waymo.frame import WaymoFrame, decode_frame
 from deltaflow.data.waymo.range_image import apply_rigid
 from deltaflow.data.waymo.tfrecord import WaymoDataError, read_records
@@ -68,34 +69,6 @@ class WaymoOptions(StrictModel):
 
 def waymo_category(flow_class: np.ndarray) -> np.ndarray:
     return _CLASS_LUT[flow_class.astype(np.int64) + 1]
-
-
-class GroundRaster(NamedTuple):
-    heights: np.ndarray     # (H, W), rows = y
-    R: np.ndarray           # (2, 2)
-    t: np.ndarray           # (2,)
-    s: float
-
-    @classmethod
-    def load(cls, folder: Path) -> "GroundRaster":
-        try:
-            heights = np.load(folder / "ground_height.npy")
-            se2 = json.loads((folder / "se2.json").read_text())
-            return cls(heights.astype(np.float64), np.asarray(se2["R"], dtype=np.float64).reshape(2, 2),
-                       np.asarray(se2["t"], dtype=np.float64).reshape(2), float(se2["s"]))
-        except (OSError, ValueError, KeyError) as err:
-            raise WaymoDataError(f"{folder}: unreadable ground raster (ground_height.npy + se2.json with R, t, s): "
-                                 f"{type(err).__name__}: {err}") from None
-
-    def ground_mask(self, points_world: np.ndarray, threshold_m: float) -> np.ndarray:
-        xy = points_world[:, 0:1] * self.R[:, 0] + points_world[:, 1:2] * self.R[:, 1]
-        ij = np.round((xy + self.t) * self.s).astype(np.int64)
-        inside = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < self.heights.shape[1]) & (ij[:, 1] < self.heights.shape[0])
-        h = np.full(len(points_world), np.nan)
-        h[inside] = self.heights[ij[inside, 1], ij[inside, 0]]
-        dz = points_world[:, 2] - h
-        with np.errstate(invalid="ignore"):
-            return (np.abs(dz) <= threshold_m) | (dz < 0)
 
 
 def _box_distance(points: np.ndarray, box) -> np.ndarray:
@@ -220,13 +193,6 @@ def pair_labels(f0: WaymoFrame, f1: WaymoFrame, tracks: dict[str, int], options:
             schema.FLOW_INSTANCE: instance, schema.EGO_MOTION: T}
 
 
-class ConvertResult(NamedTuple):
-    frames: int
-    points: int
-    segments: int
-    ground: str
-
-
 class TFRecordSegment:
     """A v1.4 segment: one TFRecord file of Frame records (``v2.ParquetSegment`` is the v2 layout's)."""
 
@@ -264,7 +230,7 @@ class TFRecordSegment:
 
 def convert_segment(segment, out_path: str | Path, options: WaymoOptions | None = None,
                     maps_dir: str | Path | None = None, on_frame: Callable[[], None] | None = None,
-                    compression: str | None = None, trust_poses: bool = False) -> ConvertResult:
+                    compression: str | None = None, trust_poses: bool = False) -> LogResult:
     """Write ``out_path`` for one segment (a .tfrecord path, a ``TFRecordSegment`` or a
     ``v2.ParquetSegment``). Raises WaymoDataError (nothing written), also for poses that do not fit the
     frames (:mod:`deltaflow.data.pose_check`, run on frames kept while the segment streams by, before the
@@ -274,61 +240,30 @@ def convert_segment(segment, out_path: str | Path, options: WaymoOptions | None 
     name, stamps = seg.stamps()
     if len(stamps) < 2:
         raise WaymoDataError(f"{seg.where}: a single frame gives no flow pair; a segment needs at least two")
-    timing = sweep_timing(stamps, lambda i: f"#{i}", lambda dt: f"{dt / 1e3:.1f} ms", seg.where, WaymoDataError)
     raster = None
     raster_dir = None if maps_dir is None else Path(maps_dir) / seg.name
     if options.ground in ("auto", "map") and raster_dir is not None and raster_dir.is_dir():
-        raster = GroundRaster.load(raster_dir)
+        raster = HeightRaster.from_zeroflow_dir(raster_dir, WaymoDataError)
     elif options.ground == "map":
         raise WaymoDataError(f"{seg.where}: --ground map but no raster folder {raster_dir} (ground_height.npy + se2.json)")
-    method = "map" if raster is not None else resolve_ground_method("auto" if options.ground in ("auto", "map")
-                                                                     else options.ground)
-    attrs = {
-        schema.ATTR_SCHEMA_VERSION: schema.SCHEMA_VERSION, schema.ATTR_FRAME: "ego", schema.ATTR_UNITS: "m",
-        schema.ATTR_FRAME_RATE: NOMINAL_FRAME_RATE_HZ, schema.ATTR_SOURCE: f"waymo-open-{seg.layout}:{name}",
-        schema.ATTR_GT_OPTIONS: options.model_dump_json(), schema.ATTR_SOURCE_NUM_SWEEPS: len(stamps),
-        schema.ATTR_MEASURED_INTERVAL_S: float(np.median(np.diff(stamps)) / 1e6),
-        schema.ATTR_HAS_EVAL_MASK: False,
-        schema.ATTR_SEGMENT_STARTS: segment_starts_attr([stamps[i] for i in timing.starts]),
-        "ground_method": method, "deltaflow_version": deltaflow.__version__,
-    }
-    tracks: dict[str, int] = {}
-    frames = points = fallbacks = 0
-    source = seg.frames(stamps)
+    method = "none" if raster is not None else resolve_ground_method("auto" if options.ground in ("auto", "map")
+                                                                      else options.ground)
 
-    def next_frame(i: int) -> WaymoFrame | None:
-        f = next(source, None)
-        if f is not None:
-            check_coordinates(f.points, f"{seg.frame_where(i)}: TOP points", error=WaymoDataError)
-        return f
-
-    pairs = pair_positions(len(stamps), timing.has_successor)
-    checked = {*pairs, *(i + 1 for i in pairs)}
-    kept, poses = {}, []
-    with LogWriter(out_path, attrs, compression=compression) as writer:
-        cur = next_frame(0)
-        for i, ts in enumerate(stamps):
-            poses.append(cur.pose)
-            if i in checked:
-                kept[i] = cur.points
-            nxt = next_frame(i + 1) if i + 1 < len(stamps) else None
+    def frames():
+        for i, f in enumerate(seg.frames(stamps)):
+            ground = None
             if raster is not None:
-                world = apply_rigid(cur.pose, cur.points) + cur.map_pose_offset
+                world = apply_rigid(f.pose, f.points) + f.map_pose_offset
                 ground = raster.ground_mask(world, options.ground_threshold_m)
-            else:
-                ground, used = fit_ground(cur.points, method, options.ground_threshold_m)
-                fallbacks += used != method
-            arrays = {schema.LIDAR: cur.points.astype(np.float32), schema.GROUND_MASK: ground,
-                      schema.POSE: cur.pose, schema.LIDAR_ID: np.zeros(len(cur.points), np.uint8)}
-            if nxt is not None and timing.has_successor(i):
-                arrays.update(pair_labels(cur, nxt, tracks, options))
-            writer.add_frame(ts, arrays)
-            frames += 1
-            points += len(cur.points)
-            if on_frame is not None:
-                on_frame()
-            cur = nxt
-        verify_poses(kept.__getitem__, np.stack(poses), pairs, names=[f"#{i}" for i in range(len(stamps))],
-                     where=seg.where, trust=trust_poses, error=WaymoDataError)
-    ground_desc = method if not fallbacks else f"{method} (RANSAC plane on {fallbacks} of {frames} frames)"
-    return ConvertResult(frames, points, timing.num_segments, ground_desc)
+            yield Frame(f.points.astype(np.float32), f.pose, {schema.LIDAR_ID: np.zeros(len(f.points), np.uint8)},
+                        ground=ground, where=f"{seg.frame_where(i)}: TOP points", precise=f.points, data=f)
+
+    tracks: dict[str, int] = {}
+    attrs = LogAttrs(source=f"waymo-open-{seg.layout}:{name}", gt_options=options.model_dump_json(),
+                     source_num_sweeps=len(stamps), frame_rate_hz=NOMINAL_FRAME_RATE_HZ, has_eval_mask=False,
+                     extra={"deltaflow_version": deltaflow.__version__})
+    plan = LogPlan(where=seg.where, error=WaymoDataError, stamps=stamps, keys=stamps,
+                   names=[f"#{i}" for i in range(len(stamps))], time_unit="us", attrs=attrs, frames=frames,
+                   ground=GroundFit(method, options.ground_threshold_m, vary_seed=False),
+                   labels=lambda cur, nxt, _: pair_labels(cur.data, nxt.data, tracks, options))
+    return write_log(plan, out_path, trust_poses=trust_poses, compression=compression, on_frame=on_frame)

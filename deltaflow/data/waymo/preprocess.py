@@ -1,20 +1,16 @@
 """A folder of Waymo segments (``*.tfrecord``, or a v2 Parquet root) → one HDF5 per segment: processes,
 resume, progress, summary.
 
-Like the AV2 path (:mod:`deltaflow.data.preprocess`): a finished file with the same options is skipped,
-each file is written atomically, a bad segment is reported in one line and the others go on.
+Through the one driver (:mod:`deltaflow.data.ingest.driver`): shards, resume (a finished file with the
+same options is skipped), atomic files, a bad segment reported in one line while the others go on.
 """
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
-from tqdm import tqdm
-
 from deltaflow.data.h5io import is_current_output
-from deltaflow.data.index import write_index_files
-from deltaflow.data.preprocess import PreprocessSummary, _remove_stale_temps
-from deltaflow.data.worker_pool import failure_message, frame_callback, run_jobs
+from deltaflow.data.ingest.driver import LogJob, PreprocessSummary, check_shard, run_logs
+from deltaflow.data.ingest.writer import LogResult
 from deltaflow.data.waymo.convert import TFRecordSegment, WaymoOptions, convert_segment
 from deltaflow.data.waymo.tfrecord import count_records
 from deltaflow.data.waymo.v2 import ParquetSegment, is_v2_root, list_v2_segments
@@ -47,32 +43,23 @@ def _open(spec: tuple):
     return ParquetSegment(spec[1], spec[2]) if spec[0] == "v2" else TFRecordSegment(spec[1])
 
 
-def _is_complete(out_path: Path, options: WaymoOptions) -> bool:
-    return is_current_output(out_path, options)
-
-
-def _run_segment(spec: tuple, out_path: str, options_json: str, maps_dir: str | None, compression: str | None,
-                 trust_poses: bool = False):
-    """(name, frames, points, segments, ground, error or None); never raises for a bad segment."""
-    _remove_stale_temps(Path(out_path))
-    seg = _open(spec)
-    try:
-        r = convert_segment(seg, out_path, WaymoOptions.model_validate_json(options_json), maps_dir,
-                            on_frame=frame_callback(), compression=compression, trust_poses=trust_poses)
-        return seg.name, r.frames, r.points, r.segments, r.ground, None
-    except Exception as err:  # reported per segment; the run goes on
-        return seg.name, 0, 0, 0, "", failure_message(err, seg.name, seg.where, out_path)
+def _convert(spec: tuple, out_path: str, on_frame) -> LogResult:
+    seg, options_json, maps_dir, compression, trust_poses = spec
+    return convert_segment(_open(seg), out_path, WaymoOptions.model_validate_json(options_json), maps_dir,
+                           on_frame=on_frame, compression=compression, trust_poses=trust_poses)
 
 
 def preprocess_waymo(raw_dir: str | Path, out_dir: str | Path, workers: int = 1, options: WaymoOptions | None = None,
                      maps_dir: str | Path | None = None, overwrite: bool = False, progress: bool = True,
-                     compression: str | None = None, trust_poses: bool = False) -> PreprocessSummary:
+                     compression: str | None = None, trust_poses: bool = False,
+                     shard: tuple[int, int] = (0, 1)) -> PreprocessSummary:
     """``raw_dir/*.tfrecord`` (or the v2 root's segments) → ``out_dir/<segment>.h5`` and the index pickles.
     ``maps_dir`` (default ``raw_dir/maps`` when present) holds ZeroFlow-layout ground rasters per segment
     (named by the .tfrecord file's stem, or the v2 context name). A segment whose poses do not fit its
-    frames fails (:mod:`deltaflow.data.pose_check`) unless ``trust_poses``."""
-    t0 = time.perf_counter()
+    frames fails (:mod:`deltaflow.data.pose_check`) unless ``trust_poses``. The summary's ``ground`` says
+    the ground methods used."""
     options = options or WaymoOptions()
+    check_shard(shard)
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     segs = list_segments(raw_dir)
@@ -81,34 +68,10 @@ def preprocess_waymo(raw_dir: str | Path, out_dir: str | Path, workers: int = 1,
         maps_dir = root / "maps"
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary = PreprocessSummary(logs_total=len(segs))
-    todo = []
-    for seg in segs:
-        out_path = out_dir / f"{seg.name}.h5"
-        if not overwrite and _is_complete(out_path, options):
-            summary.logs_skipped.append(seg.name)
-        else:
-            todo.append((_spec(seg), str(out_path)))
     args = (options.model_dump_json(), None if maps_dir is None else str(maps_dir), compression, trust_poses)
-    bar = tqdm(total=len(todo), desc="segments", unit="segment", disable=not progress, position=0)
-    frame_bar = tqdm(total=sum(count_records(s[1]) for s, _ in todo if s[0] == "v1") or None, desc="frames",
-                     unit="frame",
-                     disable=not progress, position=1)
-    grounds = set()
-
-    def record(res) -> None:
-        name, frames, points, segments, ground, err = res
-        summary.add_result(name, frames, points, segments, err)
-        if err is None:
-            grounds.add(ground)
-        bar.update(1)
-
-    try:
-        run_jobs(_run_segment, [(sp, o, *args) for sp, o in todo], workers, frame_bar, record)
-    finally:
-        bar.close()
-        frame_bar.close()
-    summary.index_counts = write_index_files(out_dir)
-    summary.seconds = time.perf_counter() - t0
-    summary.ground = ", ".join(sorted(grounds))  # type: ignore[attr-defined]
-    return summary
+    jobs = [LogJob(seg.name, out_dir / f"{seg.name}.h5", (_spec(seg), *args), seg.where,
+                   (lambda p=seg.path: count_records(p)) if isinstance(seg, TFRecordSegment) else None)
+            for seg in segs]
+    return run_logs(_convert, jobs, workers=workers, shard=shard, overwrite=overwrite, progress=progress,
+                    unit="segment", is_complete=lambda j: is_current_output(j.out, options),
+                    index_dirs={"": out_dir})

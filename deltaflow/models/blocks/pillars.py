@@ -1,7 +1,7 @@
 """Two-frame pillar models (FastFlow3D, DeFlow): shared config, pillar encoder and forward pass.
 
-Both frames are moved into the ego frame of P_t (deltaflow/models/residual_flow.py, as for ΔFlow); each frame is voxelized
-with one voxel spanning the whole z range (a pillar) by the shared voxelizer and point-feature net
+Both frames are moved into the ego frame of P_t (deltaflow/models/blocks/residual_flow.py, as for ΔFlow);
+each frame is voxelized with one voxel spanning the whole z range (a pillar) by the shared voxelizer and point-feature net
 (reference ``embedder``: Linear(9→32) → BN → ReLU, pillar feature = mean). Pillar features are
 scattered into the B×C×H×W pseudo-image these methods define (H = y cells, W = x cells, the
 reference's layout) — the only dense tensor — and the shared-weight 2D U-Net processes both. Each
@@ -13,14 +13,14 @@ from __future__ import annotations
 from typing import ClassVar
 
 import torch
-from pydantic import Field, model_validator
+from pydantic import model_validator
 from torch import nn
 
 from deltaflow.data.batch import FlowPrediction, Frames
 from deltaflow.models.base import SceneFlowModel
+from deltaflow.models.blocks.residual_flow import PointVoxelEncoder
+from deltaflow.models.blocks.unet2d import UNET2D_DOWNSAMPLE, FastFlow3DUNet
 from deltaflow.models.config import GridConfig
-from deltaflow.models.residual_flow import PointVoxelEncoder, frames_in_latest_ego, residual_flow_prediction
-from deltaflow.models.unet2d import UNET2D_DOWNSAMPLE, FastFlow3DUNet
 
 PILLAR_CHANNELS = 32      # reference DynamicEmbedder(feat_channels=32); the U-Net expects 32
 
@@ -29,17 +29,14 @@ class PillarConfig(GridConfig):
     """Grid of a pillar model: defaults = the reference's (0.2 m pillars, ±51.2 m, z [−3, 3] in one cell)."""
 
     min_cells: ClassVar[tuple[int, int, int]] = (2, 2, 1)   # one z cell: the pillar
+    two_frame: ClassVar[bool] = True
 
     voxel_size: tuple[float, float, float] = (0.2, 0.2, 6.0)
     point_cloud_range: tuple[float, float, float, float, float, float] = (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0)
-    num_frames: int = Field(2, description="two-frame method: P_t−1 and P_t only")
 
     @model_validator(mode="after")
     def _check_pillars(self):
-        name = getattr(self, "name", "pillar model")
-        if self.num_frames != 2:
-            raise ValueError(f"{name} is a two-frame method (P_t−1, P_t): num_frames must be 2, got "
-                             f"{self.num_frames}; use deltaflow or flow4d for longer histories")
+        name = self.name
         nx, ny, nz = self.grid_size
         if nz != 1:
             raise ValueError(f"{name} uses pillars: voxel_size z must span the z range (one cell), got {nz} "
@@ -49,44 +46,6 @@ class PillarConfig(GridConfig):
                 raise ValueError(f"pseudo-image size on {axis} is {n}, not divisible by {UNET2D_DOWNSAMPLE}: the "
                                  f"2D U-Net halves it 3 times and upsamples ×2 back onto the skip connections")
         return self
-
-    @classmethod
-    def reference_grid(cls, target: dict, cfg: dict, quirks: list[str]) -> dict:
-        """voxel_size / point_cloud_range of a reference ``cfg.model.target`` (falling back to the
-        top-level cfg, then to our defaults, which are the reference constructor's).
-
-        ``grid_feature_size`` comes in two forms: the constructor's two entries, the pseudo-image as
-        (rows = y, columns = x), and the three that the reference trainer writes for every model, cells
-        per axis (x, y, z) — ``[512, 512, 1]`` for pillars."""
-        out = {}
-        for key in ("voxel_size", "point_cloud_range"):
-            value = target.get(key, cfg.get(key))
-            if value is not None:
-                out[key] = list(value)
-        grid = target.get("grid_feature_size")
-        if grid is None:
-            return out
-        grid = tuple(int(g) for g in grid)
-        nx, ny, nz = cls.model_validate(out).grid_size
-        if len(grid) == 2:
-            if grid != (ny, nx):
-                raise ValueError(f"grid_feature_size {list(grid)} disagrees with range/voxel size "
-                                 f"(pseudo-image {ny}×{nx}, rows = y)")
-        elif len(grid) == 3:
-            if grid != (nx, ny, nz):
-                raise ValueError(f"grid_feature_size {list(grid)} disagrees with range/voxel size "
-                                 f"(cells {[nx, ny, nz]} on x, y, z)")
-            if nx != ny:
-                raise ValueError(f"grid_feature_size {list(grid)}: the reference trainer lists cells as (x, y, z) "
-                                 f"but its pillar scatter reads the first two as (rows, columns), so on a "
-                                 f"non-square grid these weights were trained on a transposed pseudo-image; "
-                                 f"not supported")
-            quirks.append(f"grid_feature_size {list(grid)}: the reference trainer's three-entry form (cells on x, y, "
-                          f"z); read as the {ny}×{nx} pseudo-image")
-        else:
-            raise ValueError(f"grid_feature_size {list(grid)} must have 2 (pseudo-image) or 3 (cells on x, y, z) "
-                             f"entries")
-        return out
 
 
 class PillarEncoder(PointVoxelEncoder):
@@ -122,11 +81,8 @@ class TwoFramePillarModel(SceneFlowModel):
         self.backbone = FastFlow3DUNet()
 
     def forward(self, frames: Frames) -> FlowPrediction:
-        if frames.num_frames != 2:
-            raise ValueError(f"batch has {frames.num_frames} frames; {self.config.name} takes exactly 2 "
-                             f"(P_t−1, P_t)")
-        precision = self.config.ego_precision
-        moved, rel = frames_in_latest_ego(frames, precision)
+        ego = self.ego_compensation(frames)
+        moved = ego.points
         B = frames.batch_size
         images, pc0 = [], None
         for f in (0, 1):   # f = 0: P_t−1 (in the ego frame of P_t), f = 1: P_t; same encoder weights
@@ -137,14 +93,14 @@ class TwoFramePillarModel(SceneFlowModel):
                 pc0 = (vox, rows, moved[0][rows])
         vox0, rows0, points0 = pc0
         if not rows0.numel():
-            return residual_flow_prediction(frames, rel, precision, None, None, vox0.num_voxels)
+            return ego.prediction(None, None, vox0.num_voxels)
         after = self.backbone(images[0], images[1])
         at = vox0.point_coords
         before = torch.cat([gather_pillars(images[0], at), gather_pillars(images[1], at)], dim=1)
         offsets = points0 - self.pillar_centres(at, points0.dtype)
         residual = self.head(before, gather_pillars(after, at), offsets)
         # num_delta_voxels: the occupied pillars of P_t−1
-        return residual_flow_prediction(frames, rel, precision, rows0, residual, vox0.num_voxels)
+        return ego.prediction(rows0, residual, vox0.num_voxels)
 
     def pillar_centres(self, coords: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
         """Centre (K, 3) of the pillar of each [b, x, y, z] row, as the reference computes it."""

@@ -1,14 +1,15 @@
 """What every residual-flow model shares: ego compensation, the point/voxel encoder and the forward tail.
 
 These models (ΔFlow, Flow4D, DeFlow, FastFlow3D, NSFP, ego-motion flow) predict F = F_ego + ΔF for the
-points of P_{t−1}: every frame is first moved into the ego frame of P_t (``frames_in_latest_ego``), a
-network predicts the residual ΔF of the points it sees, and ``residual_flow_prediction`` adds the ego
-flow and gives every other point (ground, outside the grid, non-finite) ego flow only. The precision of
-the ego motion is the model config's ``ego_precision`` (deltaflow/geometry.py).
+points of P_{t−1}: every frame is first moved into the ego frame of P_t (``EgoCompensation``, made by
+``SceneFlowModel.ego_compensation`` at the config's ``ego_precision``), a network predicts the residual ΔF
+of the points it sees, and ``EgoCompensation.prediction`` adds the ego flow and gives every other point
+(ground, outside the grid, non-finite) ego flow only (deltaflow/geometry.py).
 """
 from __future__ import annotations
 
 from collections.abc import Iterator
+from functools import cached_property
 
 import torch
 from torch import nn
@@ -19,38 +20,48 @@ from deltaflow.ops.point_features import PointFeatureNet
 from deltaflow.ops.voxelize import voxelize
 
 
-def frames_in_latest_ego(frames: Frames, precision: EgoPrecision = "float64") -> tuple[list[torch.Tensor], torch.Tensor]:
-    """Every frame's points in the ego frame of P_t (float32) and, per sample, ``ego_t_SE3_ego_f``
-    (B, F, 4, 4) float64. P_t itself is used as given (as the reference does), not moved by
-    inv(pose_t)·pose_t, which is the identity only up to rounding."""
-    rel = relative_poses(frames.poses, precision)
-    moved = [transform_by_sample(pts, frames.offsets[f], rel[:, f], precision=precision)
-             for f, pts in enumerate(frames.points[:-1])]
-    return moved + [frames.points[-1].to(torch.float32)], rel
+class EgoCompensation:
+    """A batch's frames in the ego frame of P_t, at the model config's ``ego_precision`` (given once, here):
+    ``rel`` (B, F, 4, 4) float64 ``ego_t_SE3_ego_f`` per sample, ``points`` every frame's points moved
+    (float32), and ``prediction`` the forward tail that adds the ego flow to a network's residual."""
 
+    def __init__(self, frames: Frames, precision: EgoPrecision):
+        self.frames = frames
+        self.precision = precision
+        self.rel = relative_poses(frames.poses, precision)
 
-def residual_flow_prediction(frames: Frames, rel: torch.Tensor, precision: EgoPrecision,
-                             rows: torch.Tensor | None, residual: torch.Tensor | None, num_active: int,
-                             extras: dict[str, torch.Tensor] | None = None) -> FlowPrediction:
-    """The forward tail: ego flow of every point of P_{t−1} plus the network's ``residual`` (K, 3) at its
-    ``rows`` (K,) of P_{t−1} (None or empty: the network saw no point); ``num_active`` the active sites
-    reported as ``num_delta_voxels``."""
-    pts = frames.points[-2]
-    flow_ego = transform_by_sample(pts, frames.offsets[-2], rel[:, -2], displacement=True, precision=precision)
-    full = torch.zeros_like(flow_ego)
-    in_range = torch.zeros(len(pts), dtype=torch.bool, device=pts.device)
-    if rows is not None and rows.numel():
-        full = full.index_put((rows,), residual.to(full.dtype))
-        in_range[rows] = True
-    return FlowPrediction(
-        flow_total=flow_ego + full,
-        flow_ego=flow_ego,
-        flow_residual=full,
-        offsets=frames.offsets[-2],
-        in_range=in_range,
-        num_delta_voxels=int(num_active),
-        extras=extras or {},
-    )
+    @cached_property
+    def points(self) -> list[torch.Tensor]:
+        """Every frame's points in the ego frame of P_t (float32). P_t itself is used as given (as the
+        reference does), not moved by inv(pose_t)·pose_t, which is the identity only up to rounding."""
+        frames = self.frames
+        moved = [transform_by_sample(pts, frames.offsets[f], self.rel[:, f], precision=self.precision)
+                 for f, pts in enumerate(frames.points[:-1])]
+        return moved + [frames.points[-1].to(torch.float32)]
+
+    def prediction(self, rows: torch.Tensor | None, residual: torch.Tensor | None, num_active: int,
+                   extras: dict[str, torch.Tensor] | None = None) -> FlowPrediction:
+        """The forward tail: ego flow of every point of P_{t−1} plus the network's ``residual`` (K, 3) at its
+        ``rows`` (K,) of P_{t−1} (None or empty: the network saw no point); ``num_active`` the active sites
+        reported as ``num_delta_voxels``."""
+        frames = self.frames
+        pts = frames.points[-2]
+        flow_ego = transform_by_sample(pts, frames.offsets[-2], self.rel[:, -2], displacement=True,
+                                       precision=self.precision)
+        full = torch.zeros_like(flow_ego)
+        in_range = torch.zeros(len(pts), dtype=torch.bool, device=pts.device)
+        if rows is not None and rows.numel():
+            full = full.index_put((rows,), residual.to(full.dtype))
+            in_range[rows] = True
+        return FlowPrediction(
+            flow_total=flow_ego + full,
+            flow_ego=flow_ego,
+            flow_residual=full,
+            offsets=frames.offsets[-2],
+            in_range=in_range,
+            num_delta_voxels=int(num_active),
+            extras=extras or {},
+        )
 
 
 class PointVoxelEncoder(nn.Module):

@@ -1,6 +1,6 @@
 """FastFlow3D (Jund et al., "Scalable Scene Flow from Point Clouds in the Real World", RA-L 2021).
 
-Pillar encoder and shared-weight 2D U-Net (deltaflow/models/pillars.py) with a linear point decoder:
+Pillar encoder and shared-weight 2D U-Net (deltaflow/models/blocks/pillars.py) with a linear point decoder:
 [pillar features of both frames (64), U-Net output (64), Linear(3→128) of the point's offset from the
 pillar centre] → Linear(256→32) → GELU → Linear(32→3). Reference (OpenSceneFlow ``FastFlow3D``):
 6,820,131 parameters.
@@ -12,16 +12,12 @@ from typing import Literal
 import torch
 from torch import nn
 
-from deltaflow.models.pillars import PillarConfig, TwoFramePillarModel
+from deltaflow.models.blocks.pillars import PillarConfig, TwoFramePillarModel
 from deltaflow.models.registry import register
 
 
 class FastFlow3DConfig(PillarConfig):
     name: Literal["fastflow3d"] = "fastflow3d"
-
-    @classmethod
-    def from_reference_target(cls, target: dict, cfg: dict, quirks: list[str]) -> dict:
-        return {"name": "fastflow3d", **cls.reference_grid(target, cfg, quirks)}
 
 
 class LinearDecoder(nn.Module):
@@ -42,4 +38,4 @@ class FastFlow3D(TwoFramePillarModel):
         self.head = LinearDecoder()
 
 
-register("fastflow3d", FastFlow3DConfig, FastFlow3D)
+register(FastFlow3DConfig, FastFlow3D)

@@ -1,6 +1,6 @@
 """DeFlow (Zhang et al., "DeFlow: Decoder of Scene Flow Network in Autonomous Driving", ICRA 2024).
 
-FastFlow3D's pillar encoder and shared-weight 2D U-Net (deltaflow/models/pillars.py) with a GRU
+FastFlow3D's pillar encoder and shared-weight 2D U-Net (deltaflow/models/blocks/pillars.py) with a GRU
 point decoder: per point of P_t−1, the hidden state starts from its pillar's features of both
 frames (64), the input is its encoded offset from the pillar centre (64); ``num_iters`` (4)
 updates, then Linear(192→32) → GELU → Linear(32→3). Reference: 6,891,939 parameters.
@@ -13,28 +13,14 @@ import torch
 from pydantic import Field
 from torch import nn
 
-from deltaflow.models.decoders import ConvGRU
-from deltaflow.models.pillars import PillarConfig, TwoFramePillarModel
+from deltaflow.models.blocks.decoders import ConvGRU
+from deltaflow.models.blocks.pillars import PillarConfig, TwoFramePillarModel
 from deltaflow.models.registry import register
 
 
 class DeFlowConfig(PillarConfig):
     name: Literal["deflow"] = "deflow"
     num_iters: int = Field(4, ge=1, description="GRU refinement iterations of the decoder")
-
-    @classmethod
-    def from_reference_target(cls, target: dict, cfg: dict, quirks: list[str]) -> dict:
-        """Our model dict from a reference ``cfg.model.target`` (``decoder_option: linear`` is FastFlow3D)."""
-        option = target.get("decoder_option", "gru")
-        if option == "linear":
-            from deltaflow.models.fastflow3d import FastFlow3DConfig
-
-            quirks.append("DeFlow with decoder_option 'linear': the reference's FastFlow3D head")
-            return FastFlow3DConfig.from_reference_target(target, cfg, quirks)
-        if option != "gru":
-            raise ValueError(f"unknown reference DeFlow decoder_option {option!r} (expected gru or linear)")
-        return {"name": "deflow", **cls.reference_grid(target, cfg, quirks),
-                "num_iters": int(target.get("num_iters", 4))}
 
 
 class ConvGRUDecoder(nn.Module):
@@ -63,4 +49,4 @@ class DeFlow(TwoFramePillarModel):
         self.head = ConvGRUDecoder(num_iters=self.config.num_iters)
 
 
-register("deflow", DeFlowConfig, DeFlow)
+register(DeFlowConfig, DeFlow)

@@ -4,46 +4,42 @@ The multi-frame design ΔFlow is compared with (SPEC §2): frames P_{t−N} … 
 frame of P_t (the same ego compensation and point encoder as ΔFlow); every frame's voxels are
 stacked on a fourth, temporal sparse axis — time index 0 = the oldest frame … F−1 = P_t, in numeric
 order (the reference sorts ``pch*`` keys as strings, which misorders ≥ 12 frames); the 4D backbone
-(deltaflow/models/flow4d_blocks.py) runs on all F × V sites; the 3D slice of frame t−1 is taken out and
+(deltaflow/models/blocks/unet4d.py) runs on all F × V sites; the 3D slice of frame t−1 is taken out and
 each P_{t−1} point gathers its voxel's feature; the MLP head predicts the residual flow. The cost grows
 with frames × voxels, where ΔFlow's grows with the union of voxels only. Ground points, points outside
 the grid and non-finite points get ego flow.
 """
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import ClassVar, Literal
 
 import torch
 from pydantic import Field, model_validator
 
 from deltaflow.data.batch import FlowPrediction, Frames
 from deltaflow.models.base import SceneFlowModel
-from deltaflow.models.config import GridConfig, check_reference_grid, reference_grid_fields
-from deltaflow.models.decoders import MLPDecoder
-from deltaflow.models.flow4d_blocks import Network4D
+from deltaflow.models.blocks.decoders import MLPDecoder
+from deltaflow.models.blocks.residual_flow import PointVoxelEncoder
+from deltaflow.models.blocks.unet4d import Network4D
+from deltaflow.models.config import GridConfig
 from deltaflow.models.registry import register
-from deltaflow.models.residual_flow import PointVoxelEncoder, frames_in_latest_ego, residual_flow_prediction
 from deltaflow.ops.sparse_tensor import SparseTensor
 from deltaflow.ops.voxelize import features_at_points, linear_keys
 
 # x, y are pooled 4 times and z 3 times (the last pooling is (2, 2, 1, 1)).
 XY_DOWNSAMPLE, Z_DOWNSAMPLE = 16, 8
-# The reference's Flow4D constructor default; its config files never pass grid_feature_size.
-REFERENCE_GRID = (512, 512, 32)
 
 
 class Flow4DConfig(GridConfig):
     """Flow4D (SPEC §2). Defaults = the reference's published run: 0.2 m voxels, ±51.2 m, z ±3.2 m, 5 frames."""
 
     name: Literal["flow4d"] = "flow4d"
-    num_frames: int = Field(5, description="frames including P_t, all stacked on the time axis")
+    default_num_frames: ClassVar[int] = 5   # frames including P_t, all stacked on the time axis
     model_size: int = Field(16, ge=1, description="channel unit of the 4D U-Net (reference Network_4D.model_size)")
     point_feature_dim: int = 16
 
     @model_validator(mode="after")
     def _check_model(self):
-        if self.num_frames < 2:
-            raise ValueError(f"num_frames must be ≥ 2 (P_t−1 and P_t), got {self.num_frames}")
         x, y, z = self.grid_size
         for axis, n, div in (("x", x, XY_DOWNSAMPLE), ("y", y, XY_DOWNSAMPLE), ("z", z, Z_DOWNSAMPLE)):
             if n % div:
@@ -53,17 +49,6 @@ class Flow4DConfig(GridConfig):
                     f"voxel_size so that x, y have a multiple of 16 cells and z a multiple of 8"
                 )
         return self
-
-    @classmethod
-    def from_reference_target(cls, target: dict[str, Any], cfg: dict[str, Any], quirks: list[str]) -> dict[str, Any]:
-        """Our model-config dict from a reference ``cfg.model.target`` (``src.models.Flow4D``) and its run cfg."""
-        fields = reference_grid_fields(target, cfg)
-        given = target.get("grid_feature_size")
-        if not given:
-            quirks.append(f"grid_feature_size absent: the reference constructor's default "
-                          f"{'×'.join(map(str, REFERENCE_GRID))} applies")
-        check_reference_grid(given or REFERENCE_GRID, fields)
-        return {"name": "flow4d", **fields, "num_frames": target.get("num_frames", cfg.get("num_frames", 5))}
 
 
 class Flow4D(SceneFlowModel):
@@ -78,11 +63,9 @@ class Flow4D(SceneFlowModel):
     def forward(self, frames: Frames) -> FlowPrediction:
         c = self.config
         F = c.num_frames
-        if frames.num_frames != F:
-            raise ValueError(f"batch has {frames.num_frames} frames, model expects num_frames={F}")
-        moved, rel = frames_in_latest_ego(frames, c.ego_precision)
+        ego = self.ego_compensation(frames)
         coords, feats = [], []
-        for f, (vox, rows, pfeat, vfeat) in enumerate(self.embedder_4D.encode_frames(moved, frames)):
+        for f, (vox, rows, pfeat, vfeat) in enumerate(self.embedder_4D.encode_frames(ego.points, frames)):
             # f is the time index: 0 = oldest … F − 1 = P_t
             t = torch.full((vox.num_voxels, 1), f, dtype=torch.int64, device=vfeat.device)
             coords.append(torch.cat([vox.voxel_coords, t], dim=1))
@@ -94,7 +77,7 @@ class Flow4D(SceneFlowModel):
         num_sites = coords_4d.shape[0]
         extras: dict[str, torch.Tensor] = {"coords_4d": coords_4d}
         if not rows0.numel():
-            return residual_flow_prediction(frames, rel, c.ego_precision, None, None, num_sites, extras)
+            return ego.prediction(None, None, num_sites, extras)
         grid = c.grid_size
         x = SparseTensor(torch.cat(feats), coords_4d, (*grid, F), frames.batch_size)
         y = self.network_4D(x)
@@ -105,8 +88,7 @@ class Flow4D(SceneFlowModel):
                        "backbone_coords": y.coords, "backbone_features": y.features,
                        # (pairs, C_in, C_out) of every backbone conv, for FLOP accounting
                        "conv_pairs": torch.tensor(x.cache.pair_log, dtype=torch.int64)})
-        return residual_flow_prediction(frames, rel, c.ego_precision, rows0, self.pointhead_3D(v2p, pfeat0),
-                                        num_sites, extras)
+        return ego.prediction(rows0, self.pointhead_3D(v2p, pfeat0), num_sites, extras)
 
 
-register("flow4d", Flow4DConfig, Flow4D)
+register(Flow4DConfig, Flow4D)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import copy
 import time
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 import torch
@@ -31,7 +31,6 @@ from deltaflow.losses.chamfer import CloudIndex, nearest
 from deltaflow.models.base import SceneFlowModel
 from deltaflow.models.config import EgoCompensatedConfig
 from deltaflow.models.registry import register
-from deltaflow.models.residual_flow import frames_in_latest_ego, residual_flow_prediction
 
 CDIST_CHUNK_ELEMENTS = 1 << 24   # distance-matrix entries per cdist chunk (64 MiB in float32)
 
@@ -40,7 +39,7 @@ class NSFPConfig(EgoCompensatedConfig):
     """Defaults = the reference's NSFP (SPEC §2)."""
 
     name: Literal["nsfp"] = "nsfp"
-    num_frames: int = Field(2, description="two-frame method: P_t−1 and P_t only")
+    two_frame: ClassVar[bool] = True
     point_cloud_range: tuple[float, float, float, float, float, float] = (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0)
     filter_size: int = Field(128, ge=1, description="hidden width of the MLP prior")
     layer_size: int = Field(8, ge=1, description="hidden layers of the MLP prior")
@@ -58,8 +57,6 @@ class NSFPConfig(EgoCompensatedConfig):
 
     @model_validator(mode="after")
     def _check(self):
-        if self.num_frames != 2:
-            raise ValueError(f"nsfp is a two-frame method (P_t−1, P_t): num_frames must be 2, got {self.num_frames}")
         lo, hi = self.point_cloud_range[:3], self.point_cloud_range[3:]
         for axis, l, h in zip("xyz", lo, hi):
             if h <= l:
@@ -136,9 +133,8 @@ class NSFP(SceneFlowModel):
         return ((points >= r[:3]) & (points <= r[3:])).all(dim=1)   # inclusive, as the reference
 
     def forward(self, frames: Frames) -> FlowPrediction:
-        if frames.num_frames != 2:
-            raise ValueError(f"batch has {frames.num_frames} frames; nsfp takes exactly 2 (P_t−1, P_t)")
-        moved, rel = frames_in_latest_ego(frames, self.config.ego_precision)
+        ego = self.ego_compensation(frames)
+        moved = ego.points
         used = []
         for f in (0, 1):
             keep = self.in_range(moved[f]) & torch.isfinite(moved[f]).all(dim=1)
@@ -164,9 +160,8 @@ class NSFP(SceneFlowModel):
                   "nsfp_seconds": torch.tensor([r["seconds"] for r in reports], dtype=torch.float64),
                   "nsfp_points": torch.tensor([r["points"] for r in reports], dtype=torch.int64).view(-1, 2)}
         if not rows:
-            return residual_flow_prediction(frames, rel, self.config.ego_precision, None, None, 0, extras)
-        return residual_flow_prediction(frames, rel, self.config.ego_precision, torch.cat(rows), torch.cat(residuals),
-                                        0, extras)
+            return ego.prediction(None, None, 0, extras)
+        return ego.prediction(torch.cat(rows), torch.cat(residuals), 0, extras)
 
     def fit_and_predict(self, p0: torch.Tensor, p1: torch.Tensor, sample: int) -> tuple[torch.Tensor, dict]:
         """Fit the prior to (p0 → p1), both in the ego frame of P_t: its residual flow at every p0 point and
@@ -223,4 +218,4 @@ def optimisation_report(out: FlowPrediction) -> list[dict]:
              "points": tuple(int(v) for v in e["nsfp_points"][b])} for b in range(len(e["nsfp_iterations"]))]
 
 
-register("nsfp", NSFPConfig, NSFP)
+register(NSFPConfig, NSFP)

@@ -8,18 +8,18 @@ predicts the residual flow. Ground points, points outside the grid and non-finit
 """
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import ClassVar, Literal
 
 import torch
 from pydantic import Field, model_validator
 
 from deltaflow.data.batch import FlowPrediction, Frames
 from deltaflow.models.base import SceneFlowModel
-from deltaflow.models.config import GridConfig, check_reference_grid, reference_grid_fields
-from deltaflow.models.decoders import GRUDecoder, MLPDecoder
-from deltaflow.models.minkunet import MinkUNet
+from deltaflow.models.blocks.decoders import GRUDecoder, MLPDecoder
+from deltaflow.models.blocks.minkunet import MinkUNet
+from deltaflow.models.blocks.residual_flow import PointVoxelEncoder
+from deltaflow.models.config import GridConfig
 from deltaflow.models.registry import register
-from deltaflow.models.residual_flow import PointVoxelEncoder, frames_in_latest_ego, residual_flow_prediction
 from deltaflow.ops.delta import sparse_delta
 from deltaflow.ops.sparse_tensor import SparseTensor
 from deltaflow.ops.voxelize import coords_from_keys, features_at_points
@@ -32,7 +32,7 @@ class DeltaFlowConfig(GridConfig):
     """ΔFlow (SPEC §2). Defaults = the reference's 'local' configuration."""
 
     name: Literal["deltaflow"] = "deltaflow"
-    num_frames: int = Field(5, description="frames including P_t; N = num_frames − 1 history deltas")
+    default_num_frames: ClassVar[int] = 5   # frames including P_t; N = num_frames − 1 history deltas
     decay_factor: float = Field(0.4, description="λ of Eq. 3")
     planes: tuple[int, ...] = (16, 32, 64, 128, 256, 256, 128, 64, 32, 16)
     num_layer: tuple[int, ...] = (2, 2, 2, 2, 2, 2, 2, 2, 2)
@@ -50,8 +50,6 @@ class DeltaFlowConfig(GridConfig):
 
     @model_validator(mode="after")
     def _check_model(self):
-        if self.num_frames < 2:
-            raise ValueError(f"num_frames must be ≥ 2 (P_t−1 and P_t), got {self.num_frames}")
         if len(self.planes) != 10:
             raise ValueError(f"planes must have 10 entries (input, 4 down, 4 up + output), got {len(self.planes)}")
         if len(self.num_layer) != 9:
@@ -72,33 +70,6 @@ class DeltaFlowConfig(GridConfig):
                 )
         return self
 
-    @classmethod
-    def from_reference_target(cls, target: dict[str, Any], cfg: dict[str, Any], quirks: list[str]) -> dict[str, Any]:
-        """Our model-config dict from a reference ``cfg.model.target`` (``src.models.DeltaFlow``) and its run
-        cfg; notes on reference behaviours reproduced for these weights are appended to ``quirks``."""
-        out = {
-            "name": "deltaflow",
-            **reference_grid_fields(target, cfg),
-            "num_frames": target.get("num_frames", cfg.get("num_frames", 2)),
-            "planes": target.get("planes", [16, 32, 64, 128, 256, 256, 128, 64, 32, 16]),
-            "num_layer": target.get("num_layer", [2] * 9),
-            "decay_factor": target.get("decay_factor", 1.0),
-        }
-        option = str(target.get("decoder_option", "default"))
-        out["decoder"] = "gru" if option == "deflow" else "mlp"
-        if option not in ("default", "deflow"):
-            quirks.append(f"decoder_option {option!r}: the reference builds its MLP head (Point_head) for every "
-                          f"option but 'deflow', and so does this loader")
-        ours = check_reference_grid(target.get("grid_feature_size"), reference_grid_fields(target, cfg))
-        odd = [axis for axis, n in zip("xyz", ours) if n % UNET_DOWNSAMPLE]
-        if odd:
-            out["allow_indivisible_grid"] = True
-            quirks.append(
-                f"grid {'×'.join(map(str, ours))}: {', '.join(odd)} not divisible by {UNET_DOWNSAMPLE}; reproduced with "
-                f"the reference's (spconv's) rule: at a level of odd size the stride-2 conv has no output for the "
-                f"last slab of sites, which get zero features back from the inverse conv")
-        return out
-
 
 class DeltaFlow(SceneFlowModel):
     def __init__(self, config: DeltaFlowConfig | None = None):
@@ -112,19 +83,17 @@ class DeltaFlow(SceneFlowModel):
 
     def forward(self, frames: Frames) -> FlowPrediction:
         c = self.config
-        if frames.num_frames != c.num_frames:
-            raise ValueError(f"batch has {frames.num_frames} frames, model expects num_frames={c.num_frames}")
-        moved, rel = frames_in_latest_ego(frames, c.ego_precision)
+        ego = self.ego_compensation(frames)
         grid = c.grid_size
         keys, vfeats = [], []
-        for f, (vox, rows, pfeat, vfeat) in enumerate(self.pc2voxel.encode_frames(moved, frames)):
+        for f, (vox, rows, pfeat, vfeat) in enumerate(self.pc2voxel.encode_frames(ego.points, frames)):
             keys.append(vox.voxel_keys)
             vfeats.append(vfeat)
             if f == c.num_frames - 2:
                 vox0, rows0, pfeat0 = vox, rows, pfeat
         union_keys, delta_feats = sparse_delta(keys, vfeats, c.decay_factor)
         if not (union_keys.numel() and rows0.numel()):
-            return residual_flow_prediction(frames, rel, c.ego_precision, None, None, union_keys.numel())
+            return ego.prediction(None, None, union_keys.numel())
         x = SparseTensor(delta_feats, coords_from_keys(union_keys, grid), grid, frames.batch_size)
         y = self.backbone(x)
         out_keys = y.keys
@@ -134,8 +103,7 @@ class DeltaFlow(SceneFlowModel):
                   "backbone_keys": out_keys, "backbone_features": y.features,
                   # (pairs, C_in, C_out) of every backbone conv, for FLOP accounting
                   "conv_pairs": torch.tensor(x.cache.pair_log, dtype=torch.int64)}
-        return residual_flow_prediction(frames, rel, c.ego_precision, rows0, self.flowdecoder(v2p, pfeat0),
-                                        union_keys.numel(), extras)
+        return ego.prediction(rows0, self.flowdecoder(v2p, pfeat0), union_keys.numel(), extras)
 
 
-register("deltaflow", DeltaFlowConfig, DeltaFlow)
+register(DeltaFlowConfig, DeltaFlow)

@@ -6,25 +6,16 @@ from __future__ import annotations
 from typing import Literal
 
 import torch
-from pydantic import Field, model_validator
-
 from deltaflow.data.batch import FlowPrediction, Frames
-from deltaflow.geometry import relative_poses
 from deltaflow.models.base import SceneFlowModel
 from deltaflow.models.config import EgoCompensatedConfig
 from deltaflow.models.registry import register
-from deltaflow.models.residual_flow import residual_flow_prediction
 
 
 class EgoMotionConfig(EgoCompensatedConfig):
-    name: Literal["ego-motion"] = "ego-motion"
-    num_frames: int = Field(2, description="frames it takes (only P_t−1 and P_t are used); ≥ 2")
+    """Takes ``num_frames`` ≥ 2 frames (default 2); only P_t−1 and P_t are used."""
 
-    @model_validator(mode="after")
-    def _check(self):
-        if self.num_frames < 2:
-            raise ValueError(f"num_frames must be ≥ 2 (P_t−1 and P_t), got {self.num_frames}")
-        return self
+    name: Literal["ego-motion"] = "ego-motion"
 
 
 class EgoMotionFlow(SceneFlowModel):
@@ -35,10 +26,7 @@ class EgoMotionFlow(SceneFlowModel):
         self.register_buffer("_device_anchor", torch.zeros(0), persistent=False)
 
     def forward(self, frames: Frames) -> FlowPrediction:
-        if frames.num_frames != self.config.num_frames:
-            raise ValueError(f"batch has {frames.num_frames} frames, model expects num_frames={self.config.num_frames}")
-        rel = relative_poses(frames.poses, self.config.ego_precision)
-        return residual_flow_prediction(frames, rel, self.config.ego_precision, None, None, 0)
+        return self.ego_compensation(frames).prediction(None, None, 0)
 
 
-register("ego-motion", EgoMotionConfig, EgoMotionFlow)
+register(EgoMotionConfig, EgoMotionFlow)

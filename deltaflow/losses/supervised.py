@@ -1,11 +1,10 @@
-"""The losses as one callable: ``loss(pred, labels, frame_interval_s) → LossOutput``.
+"""The supervised losses as one callable: ``SceneFlowLoss(config)(pred, labels, frame_interval_s) → LossOutput``.
 
-ΔFlow's total is L_deflow + L_C + L_I (SPEC §3). Each term is computed per sample and then averaged
-over the batch (the reference sums over the batch: ``reference_variant``).
+``train.loss.name`` picks the terms: ``deltaflow`` (ΔFlow's total L_deflow + L_C + L_I, SPEC §3), ``deflow``,
+``fastflow3d`` or ``zeroflow``. Each term is computed per sample and then averaged over the batch (the
+reference sums over the batch: ``reference_variant``).
 """
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import torch
 
@@ -20,14 +19,8 @@ from deltaflow.losses.config import LossConfig
 from deltaflow.losses.deflow import deflow_loss_per_sample
 from deltaflow.losses.fastflow3d import fastflow3d_loss_per_sample
 from deltaflow.losses.instance import instance_loss_per_sample
+from deltaflow.losses.output import LossOutput
 from deltaflow.losses.zeroflow import zeroflow_loss_per_sample
-
-
-@dataclass
-class LossOutput:
-    total: torch.Tensor                 # scalar to back-propagate
-    terms: dict[str, torch.Tensor]      # each term reduced over the batch the same way (detached)
-    num_points: int                     # supervised points in the batch
 
 
 class SceneFlowLoss:
@@ -74,18 +67,3 @@ class SceneFlowLoss:
         reduced = {k: self._reduce(v) for k, v in per_sample.items()}
         total = torch.stack(list(reduced.values())).sum()
         return LossOutput(total=total, terms={k: v.detach() for k, v in reduced.items()}, num_points=n)
-
-
-def build_loss(config: LossConfig | dict | None = None, point_cloud_range=None):
-    """The loss of ``config``: a :class:`SceneFlowLoss` on labels, or for seflow / teflow a
-    :class:`~deltaflow.losses.selfsupervised.SelfSupervisedLoss` on the batch (``point_cloud_range``:
-    the model's, which bounds the target frames' points)."""
-    if isinstance(config, dict):
-        from deltaflow.config import validate
-
-        config = validate(LossConfig, config, "train.loss")
-    if config is not None and config.is_self_supervised:
-        from deltaflow.losses.selfsupervised import SelfSupervisedLoss
-
-        return SelfSupervisedLoss(config, point_cloud_range)
-    return SceneFlowLoss(config)

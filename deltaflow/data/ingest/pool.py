@@ -1,7 +1,7 @@
 """Per-log conversion jobs run inline or in a process pool, with one frame progress bar fed by the workers.
 
-Shared by every preprocessing driver (AV2, nuScenes, Waymo): a job converts one log and returns a
-result tuple (it never raises for a bad log: see ``failure_message``); the parent records each result
+Used by the one driver (:mod:`deltaflow.data.ingest.driver`): a job converts one log and returns a
+result (it never raises for a bad log: see ``failure_message``); the parent records each result
 as it arrives. Jobs report frames through ``frame_callback()``, which works the same inline and in a
 worker.
 """

@@ -61,13 +61,6 @@ def ground_mask_ransac(points: np.ndarray, threshold_m: float = 0.3, seed: int =
 
 
 LINEFIT_SENSOR_HEIGHT_M = 1.73   # what the linefit binding's default parameters assume
-GROUND_METHODS = ("auto", "linefit", "ransac", "none")
-
-
-def linefit_available() -> bool:
-    import importlib.util
-
-    return importlib.util.find_spec("linefit") is not None
 
 
 def ground_mask_linefit(points: np.ndarray, threshold_m: float = 0.3, seed: int = 0) -> tuple[np.ndarray, str]:
@@ -88,17 +81,6 @@ def ground_mask_linefit(points: np.ndarray, threshold_m: float = 0.3, seed: int 
     return mask, "linefit"
 
 
-def resolve_ground_method(method: str) -> str:
-    """``auto`` → linefit when it is installed, else the RANSAC plane."""
-    if method not in GROUND_METHODS:
-        raise ValueError(f"ground must be one of {', '.join(GROUND_METHODS)}, got {method!r}")
-    if method == "auto":
-        return "linefit" if linefit_available() else "ransac"
-    if method == "linefit" and not linefit_available():
-        raise ValueError("ground 'linefit' needs the linefit package: pip install linefit (or use --ground ransac)")
-    return method
-
-
 def ground_mask(points: np.ndarray, method: str, threshold_m: float = 0.3, seed: int = 0) -> tuple[np.ndarray, str]:
     """(ground mask, method used) of one frame by a resolved method (linefit, ransac or none); linefit
     falls back to the RANSAC plane on frames it cannot fit (see ``ground_mask_linefit``)."""
@@ -109,8 +91,3 @@ def ground_mask(points: np.ndarray, method: str, threshold_m: float = 0.3, seed:
     if method == "ransac":
         return ground_mask_ransac(points, threshold_m, seed=seed), "ransac"
     raise ValueError(f"ground method must be linefit, ransac or none, got {method!r}")
-
-
-def describe_ground(method: str, fallbacks: int, frames: int) -> str:
-    """The ground method of a log, with the frames where linefit fell back to the RANSAC plane."""
-    return f"{method} (RANSAC plane on {fallbacks} of {frames} frames linefit could not fit)" if fallbacks else method
