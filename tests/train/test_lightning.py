@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from deltaflow.data.dataset import collate
+from deltaflow.ops.threads import thread_policy
 from deltaflow.train.config import build_run_config
 from deltaflow.train.datamodule import SceneFlowDataModule
 from deltaflow.train.run import train
@@ -88,14 +89,18 @@ def _weights(module):
 
 
 def test_resume_mid_epoch_equals_uninterrupted(tmp_path):
-    full_cfg = _config(tmp_path / "a", max_steps=7)
-    _, full = _fit(full_cfg)
-    part_cfg = _config(tmp_path / "b", max_steps=7, checkpoint_every_n_steps=1)
-    _fit(part_cfg, callbacks=[StopAt(3)])                     # interrupted inside epoch 0 (4 steps per epoch)
-    last = tmp_path / "b" / "run" / "checkpoints" / "last.ckpt"
-    at_3 = torch.load(last, weights_only=False)
-    assert at_3["global_step"] == 3
-    trainer, resumed = _fit(part_cfg, resume="last")
+    # The "auto" thread policy picks each step's thread count from the load of the moment, and float sums
+    # over 1 or 2 threads may differ in the last bit: with a neighbour test running, the three fits ran on
+    # different counts and the weights differed (CI). Exact resume is a property at one thread count.
+    with thread_policy("fixed"):
+        full_cfg = _config(tmp_path / "a", max_steps=7)
+        _, full = _fit(full_cfg)
+        part_cfg = _config(tmp_path / "b", max_steps=7, checkpoint_every_n_steps=1)
+        _fit(part_cfg, callbacks=[StopAt(3)])                 # interrupted inside epoch 0 (4 steps per epoch)
+        last = tmp_path / "b" / "run" / "checkpoints" / "last.ckpt"
+        at_3 = torch.load(last, weights_only=False)
+        assert at_3["global_step"] == 3
+        trainer, resumed = _fit(part_cfg, resume="last")
     assert trainer.global_step == 7
     a, b = _weights(full), _weights(resumed)
     assert a.keys() == b.keys()
