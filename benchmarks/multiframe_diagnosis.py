@@ -176,24 +176,24 @@ def run_static(args) -> dict:
 
 
 # --- learning curves --------------------------------------------------------------------------------
-CURVE_VARIANTS = {"deltaflow_5f": ["model.num_frames=5"], "deltaflow_2f": ["model.num_frames=2"]}
+CURVE_VARIANTS = ("deltaflow_5f", "deltaflow_2f")   # train_synthetic.py's variants of the same names
 
 
-class _Snapshots:
-    """Lightning callback: the model's weights at the given global steps (a learning curve of one run)."""
+def snapshots(steps, save):
+    """A Lightning callback that calls ``save(step, module)`` at each of the given global steps (a learning
+    curve from one run). Built here so that importing this script does not import Lightning."""
+    import lightning as L
 
-    def __new__(cls, *a, **k):
-        import lightning as L
+    class Snapshots(L.Callback):
+        def __init__(self):
+            self.pending = set(steps)
 
-        class Snap(L.Callback):
-            def __init__(self, steps, save):
-                self.steps, self.save = set(steps), save
+        def on_train_batch_end(self, trainer, pl_module, *args):
+            if trainer.global_step in self.pending:
+                save(trainer.global_step, pl_module)
+                self.pending.discard(trainer.global_step)
 
-            def on_train_batch_end(self, trainer, pl_module, *args):
-                if trainer.global_step in self.steps:
-                    self.save(trainer.global_step, pl_module)
-                    self.steps.discard(trainer.global_step)
-        return Snap(*a, **k)
+    return Snapshots()
 
 
 def curve_child(args) -> dict:
@@ -206,7 +206,7 @@ def curve_child(args) -> dict:
 
     out, name = Path(args.out), args.child
     extra = [f"train.max_steps={args.steps}", *args.override]
-    cfg = ts.run_config(CURVE_VARIANTS[name] + ["data.val=null", f"train.seed={args.seed}",
+    cfg = ts.run_config(ts.variant_overrides(name) + ["data.val=null", f"train.seed={args.seed}",
                                                 f"train.output_dir={out / 'curve_runs'}", f"train.run_name={name}",
                                                 "train.progress_bar=false", "train.max_epochs=1000", *extra])
     (out / "curve").mkdir(exist_ok=True)
@@ -219,7 +219,7 @@ def curve_child(args) -> dict:
     dm = SceneFlowDataModule(cfg.data, out / "h5", cfg.model_config_obj().num_frames, seed=args.seed)
     dm.setup("fit")
     t = time.time()
-    trainer, _ = train(cfg, out / "h5", datamodule=dm, extra_callbacks=[_Snapshots(points, save)],
+    trainer, _ = train(cfg, out / "h5", datamodule=dm, extra_callbacks=[snapshots(points, save)],
                        enable_model_summary=False)
     return {"variant": name, "steps": int(trainer.global_step), "train_s": time.time() - t, "points": points}
 
