@@ -121,13 +121,14 @@ def variant_overrides(name: str) -> list[str]:
     return [f"model.num_frames={int(m.group(1))}"] if m else VARIANTS[name]
 
 
-def _variant_config(name: str, out: Path, seed: int, extra: list[str] | None = None):
-    return run_config(variant_overrides(name) + ["data.val=null", f"train.seed={seed}", f"train.output_dir={out / 'runs'}",
+def _variant_config(name: str, out: Path, seed: int, extra: list[str] | None = None, recipe: list[str] = ()):
+    """``recipe``: ``--override`` overrides, applied to every variant before its own (the variants stay what they are)."""
+    return run_config([*recipe] + variant_overrides(name) + ["data.val=null", f"train.seed={seed}", f"train.output_dir={out / 'runs'}",
                                         f"train.run_name={name}", "train.progress_bar=false",
                                         "train.max_epochs=1000", *(extra or [])])
 
 
-def calibrate(name: str, out: Path, seed: int) -> dict:
+def calibrate(name: str, out: Path, seed: int, recipe: list[str] = ()) -> dict:
     """Runs in a child process of its own (as its training will): median seconds per training step of
     one variant, 3 warm-up + 12 steps. Timing all variants in one process was measured to overstate
     the later ones (2 frames: 0.35 s calibrated, 0.24 s in training), which cut everyone's steps."""
@@ -135,19 +136,19 @@ def calibrate(name: str, out: Path, seed: int) -> dict:
 
     from deltaflow.train.module import SceneFlowModule
 
-    cfg = _variant_config(name, out, seed)
+    cfg = _variant_config(name, out, seed, recipe=recipe)
     L.seed_everything(seed, verbose=False)
     probe = SceneFlowModule(cfg.to_dict())
     loader = training_loader(cfg, out / "h5", seed)
     return {"variant": name, "step_s": float(np.median(_time_steps(probe, loader, 15)[3:]))}
 
 
-def train_variant(name: str, out: Path, steps: int, seconds_cap: float, seed: int) -> dict:
+def train_variant(name: str, out: Path, steps: int, seconds_cap: float, seed: int, recipe: list[str] = ()) -> dict:
     """Runs in a child process: train ``steps`` steps (cosine over them), save the weights, report."""
     from deltaflow.train.datamodule import SceneFlowDataModule
     from deltaflow.train.run import train
 
-    cfg = _variant_config(name, out, seed, [f"train.max_steps={steps}"])
+    cfg = _variant_config(name, out, seed, [f"train.max_steps={steps}"], recipe=recipe)
     dm = SceneFlowDataModule(cfg.data, out / "h5", cfg.model_config_obj().num_frames, seed=seed)
     dm.setup("fit")
     print(f"[{name}] {steps} steps ({dm.train_batches_per_epoch()} steps/epoch), cap {seconds_cap:.0f} s", flush=True)
@@ -330,9 +331,9 @@ def train_and_score(names: list[str], args, out: Path, run_child_fn, min_steps: 
 def child(args) -> int:
     out = Path(args.out)
     if args.child_train:
-        res = train_variant(args.child_train, out, args.child_steps, args.child_seconds, args.seed)
+        res = train_variant(args.child_train, out, args.child_steps, args.child_seconds, args.seed, args.override)
     elif args.child_calibrate:
-        res = calibrate(args.child_calibrate, out, args.seed)
+        res = calibrate(args.child_calibrate, out, args.seed, args.override)
     else:
         res = profile_preset(args.child_profile, out, args.profile_steps)
     print("CHILD_RESULT " + json.dumps(res), flush=True)
@@ -345,7 +346,7 @@ def run_child(extra: list[str], args, timeout: float, script: str = __file__,
     prints after ``CHILD_RESULT``; its ``[…]`` lines are passed through. ``common``: the arguments every
     child of that script takes (default: this script's)."""
     if common is None:
-        common = ["--profile-steps", str(args.profile_steps)]
+        common = ["--profile-steps", str(args.profile_steps), *(["--override", *args.override] if args.override else [])]
     cmd = [sys.executable, script, "--out", args.out, "--seed", str(args.seed), *common, *extra]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=REPO)
@@ -382,6 +383,9 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=0,
                     help="steps per variant (default: as many as fit in --minutes at the measured speed)")
     ap.add_argument("--eval-frames", type=int, default=160, help="held-out frames scored per variant")
+    ap.add_argument("--override", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="recipe overrides for every variant (e.g. train.warmup_epochs=0.1 train.lr=0.004); "
+                         "the preset's recipe is the default")
     ap.add_argument("--profile-presets", nargs="*", default=["deltaflow-cpu-small"],
                     help="presets whose training step time / peak memory are measured")
     ap.add_argument("--profile-steps", type=int, default=2)
@@ -432,7 +436,7 @@ def main() -> int:
     summary["settings"] = {"seed": args.seed, "minutes": args.minutes, "steps_per_variant": steps, "train_logs": args.train_logs,
                            "heldout_logs": args.heldout_logs, "frames_per_log": args.frames_per_log,
                            "heldout_frames": args.heldout_frames,
-                           "eval_frames": args.eval_frames, "preset": PRESET, "wall_s": time.time() - t_start}
+                           "eval_frames": args.eval_frames, "preset": PRESET, "recipe_overrides": args.override, "wall_s": time.time() - t_start}
     print(json_line(summary))
     return 0
 

@@ -40,16 +40,23 @@ def register(subparsers) -> None:
                    help="LiDAR rig and scene (default: av2; waymo for --format waymo, hdl64 for --format kitti)")
     p.add_argument("--motion-distortion", action="store_true",
                    help="rolling shutter: per-point firing times in offset_ns, moving agents rendered at them")
+    p.add_argument("--randomise", action="store_true",
+                   help="av2 format: every log with its own sensor and traffic drawn around the preset (beams and "
+                        "returns lost, range noise, point density, mounting height, moving-object mix; "
+                        "deltaflow.sim.randomise), recorded in the manifest")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and CI)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from deltaflow.sim.config import FRAME_INTERVAL_NS
+    from deltaflow.sim.randomise import DomainRandomisation
     from deltaflow.sim.simulate import MANIFEST_NAME, simulate_dataset
 
     if args.preset is None:
         args.preset = DEFAULT_PRESET[args.format]
+    if args.randomise and args.format != "av2":
+        raise ValueError(f"--randomise is for --format av2 (the logs any training reads), not {args.format}")
     if args.format in ("waymo", "waymo-v2"):
         return _run_waymo(args)
     if args.format == "nuscenes":
@@ -58,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         return _run_kitti(args)
     dirs = simulate_dataset(args.out_dir, args.logs, args.frames, seed=args.seed, preset=args.preset,
                             motion_distortion=True if args.motion_distortion else None,
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, randomise=DomainRandomisation() if args.randomise else None)
     print(f"wrote {len(dirs)} log(s) × {args.frames} sweeps ({FRAME_INTERVAL_NS / 1e6:.0f} ms apart, "
           f"preset {args.preset}) to {args.out_dir}:")
     for d in dirs:

@@ -22,9 +22,10 @@ def register(subparsers) -> None:
     start.add_argument("--resume", metavar="CKPT",
                        help="continue a training: 'last' (this run's checkpoints/last.ckpt; a fresh start when there "
                             "is none yet) or a training checkpoint written by `deltaflow train`")
-    start.add_argument("--init", metavar="CKPT",
-                       help="start a new training from the model weights of CKPT (a deltaflow model file, a "
-                            "`deltaflow train` checkpoint or a reference OpenSceneFlow checkpoint): fine-tuning")
+    start.add_argument("--init", metavar="WEIGHTS",
+                       help="start a new training from these model weights: bundled ones (deltaflow-sim), a "
+                            ".safetensors weights file, a deltaflow model file, a `deltaflow train` checkpoint or a "
+                            "reference OpenSceneFlow checkpoint: fine-tuning")
     p.add_argument("--print-config", action="store_true", help="print the resolved configuration as JSON and exit")
     p.add_argument("overrides", nargs="*", metavar="section.key=value",
                    help="preset keys to change, e.g. train.max_steps=2000 model.num_frames=2 data.augment=null")

@@ -1,7 +1,8 @@
-"""``deltaflow.load``: a ready-to-predict model from a checkpoint path or a preset name.
+"""``deltaflow.load``: a ready-to-predict model from bundled weights, a weights file, a checkpoint or a preset.
 
-Weights are explicit, as in torchvision: a checkpoint path gives its trained weights (``model.weights``
-says where they came from and which reference quirks are in force); a preset name builds a random
+Weights are explicit, as in torchvision: a bundled name (``deltaflow-sim``), a ``.safetensors`` weights
+file or a checkpoint path gives its trained weights (``model.weights`` says where they came from, how
+they were trained and which reference quirks are in force); a preset name builds a random
 initialisation (``model.weights is None``) and says so in one log line.
 """
 from __future__ import annotations
@@ -21,7 +22,9 @@ from deltaflow.models.checkpoint import (
     read_checkpoint,
     split_checkpoint,
 )
+from deltaflow.models.bundled import BUNDLED, PRETRAIN_HINT, bundled_path
 from deltaflow.models.reference import ego_note
+from deltaflow.models.weights_file import SUFFIX, read_weights
 from deltaflow.models.registry import build_config, build_model
 
 log = logging.getLogger("deltaflow")
@@ -66,14 +69,30 @@ def available_devices() -> list[str]:
 def load(source: str | Path, device: str | torch.device | None = None, **overrides):
     """Model in eval mode on ``device`` (CUDA when present, else CPU).
 
-    ``source``: a checkpoint file (reference Lightning ``.ckpt``, deltaflow's trainer's ``.ckpt`` or
-    deltaflow's own format) or a preset name (random initialisation). ``overrides`` replace model
+    ``source``: the name of weights bundled with deltaflow (``deltaflow-sim``), a weights file
+    (``.safetensors``, no pickled code), a checkpoint file (reference Lightning ``.ckpt``, deltaflow's
+    trainer's ``.ckpt`` or deltaflow's own format: pickles, load only files you trust) or a preset name
+    (random initialisation). ``overrides`` replace model
     config fields, e.g. ``num_frames=10`` or ``ego_precision="reference"``; they are validated like the
     config itself.
     """
     dev = resolve_device(device)
     path = Path(source)
-    if path.suffix in (".ckpt", ".pt", ".pth") or path.is_file():
+    if str(source) in BUNDLED or path.suffix == SUFFIX:
+        if str(source) in BUNDLED:
+            path, kind = bundled_path(str(source)), "bundled"
+            if not path.is_file():
+                raise ConfigError(f"{source!r}: its bundled weights are not in this build ({path} is missing); "
+                                  f"they are made by {PRETRAIN_HINT}")
+        else:
+            kind = "deltaflow-weights"
+        contents = read_weights(path)
+        config = build_config(config_with_overrides(contents.config, overrides))
+        model = build_model(config)
+        load_state_strict(model, contents.state, path)
+        model.weights = Weights(path, kind, None, None, (), contents.provenance)
+        log.info("%s", model.weights.report())
+    elif path.suffix in (".ckpt", ".pt", ".pth") or path.is_file():
         contents = split_checkpoint(read_checkpoint(path), path)
         config = build_config(config_with_overrides(contents.config, overrides))
         model = build_model(config)
@@ -85,8 +104,8 @@ def load(source: str | Path, device: str | torch.device | None = None, **overrid
         log.info("%s", model.weights.report())
     else:
         if str(source) not in list_presets():
-            raise ConfigError(f"{source!r} is neither a checkpoint file nor a preset; presets: "
-                              f"{', '.join(list_presets())}")
+            raise ConfigError(f"{source!r} is neither bundled weights, a weights or checkpoint file nor a preset; "
+                              f"bundled: {', '.join(BUNDLED)}; presets: {', '.join(list_presets())}")
         preset = load_preset_dict(str(source))
         if "model" not in preset:
             raise ConfigError(f"preset {source!r} has no model section")

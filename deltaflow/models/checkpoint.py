@@ -39,18 +39,33 @@ class Weights:
     reference_model: str | None      # the reference's model name, for reference files
     epoch: int | None
     quirks: tuple[str, ...] = ()     # reference behaviours reproduced for these weights
+    provenance: dict | None = None   # weights files: name, recipe, data (deltaflow.models.weights_file)
 
     def report(self) -> str:
-        """Multi-line load report: the file, its format and the reference quirks in force."""
+        """Multi-line load report: the file, its format, its recipe and data, the reference quirks in force."""
         what = {"reference": f"OpenSceneFlow reference checkpoint ({self.reference_model})",
                 "deltaflow": "deltaflow checkpoint",
-                "deltaflow-lightning": "deltaflow training checkpoint"}.get(self.format, self.format)
+                "deltaflow-lightning": "deltaflow training checkpoint",
+                "deltaflow-weights": "deltaflow weights file",
+                "bundled": "weights bundled with deltaflow"}.get(self.format, self.format)
         epoch = "" if self.epoch is None else f", epoch {self.epoch}"
         lines = [f"weights: {self.path} ({what}{epoch})"]
+        for key in ("name", "recipe", "data"):
+            value = (self.provenance or {}).get(key)
+            if value:
+                lines.append(f"  {key}: {value if isinstance(value, str) else _one_line(value)}")
         if self.quirks:
             lines.append("reference quirks in force:")
             lines += [f"  - {q}" for q in self.quirks]
         return "\n".join(lines)
+
+
+def _one_line(value) -> str:
+    if isinstance(value, dict):
+        return ", ".join(f"{k} {_one_line(v)}" for k, v in value.items())
+    if isinstance(value, (list, tuple)):
+        return " ".join(_one_line(v) for v in value)
+    return str(value)
 
 
 @dataclass

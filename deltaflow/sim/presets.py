@@ -6,6 +6,8 @@
 - ``tiny``: a 16-beam unit and a short, sparse street: for unit tests and quick demos.
 - ``waymo``: one 64-beam TOP unit like Waymo's (+2.4° … −17.6°, denser near the horizon; 2650
   columns, so its range image is 64 × 2650; 75 m range; mounting rounded): ``--format waymo``.
+- ``os128``: one 128-beam unit like an Ouster OS1-128 (uniform ±22.5°, 1024 columns, 120 m), 1.9 m up.
+- ``vlp16``: one 16-beam unit like a Velodyne VLP-16 (−15° … +15° every 2°, 0.2° steps, 100 m), 1.75 m up.
 """
 from __future__ import annotations
 
@@ -41,6 +43,12 @@ def _presets() -> dict[str, SimConfig]:
         "hdl64": SimConfig(lidar=LidarConfig(units=[LidarUnitConfig(
             name="up_lidar", elevations_deg=hdl64, azimuth_step_deg=0.17, translation_m=(1.35, 0.0, 1.73))],
             max_range_m=120.0)),
+        "os128": SimConfig(lidar=LidarConfig(units=[LidarUnitConfig(
+            name="up_lidar", elevations_deg=np.linspace(22.5, -22.5, 128).round(4).tolist(),
+            azimuth_step_deg=360.0 / 1024, translation_m=(0.0, 0.0, 1.9))], max_range_m=120.0)),
+        "vlp16": SimConfig(lidar=LidarConfig(units=[LidarUnitConfig(
+            name="up_lidar", elevations_deg=[float(e) for e in range(-15, 16, 2)], azimuth_step_deg=0.2,
+            translation_m=(0.0, 0.0, 1.75))], max_range_m=100.0)),
         "tiny": SimConfig(
             lidar=LidarConfig(units=[LidarUnitConfig(
                 name="up_lidar", elevations_deg=np.linspace(-20.0, 5.0, 16).round(3).tolist(), azimuth_step_deg=0.5)],

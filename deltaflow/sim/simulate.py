@@ -17,6 +17,7 @@ from tqdm import tqdm
 from deltaflow.atomic_write import write_text
 from deltaflow.sim.config import FRAME_INTERVAL_NS, LidarConfig, SimConfig
 from deltaflow.sim.lidar import LidarUnit, SweepReturns, cast_sweep
+from deltaflow.sim.randomise import DomainRandomisation
 from deltaflow.sim.scene import Scene
 from deltaflow.sim.simulated_log import SimulatedLog
 from deltaflow.sim.streets import generate_street_scene, make_uuid
@@ -64,15 +65,22 @@ def log_rng(seed: int, log_index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(log_index)]))
 
 
+def randomise_rng(seed: int, log_index: int) -> np.random.Generator:
+    """The stream of log k's domain-randomisation draw, apart from its world's stream."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), int(log_index), 0x5EED]))
+
+
 def simulate_dataset(out_dir: str | Path, num_logs: int, num_frames: int, seed: int = 0,
                      preset: str | SimConfig = "av2", motion_distortion: bool | None = None,
-                     progress: bool = True) -> list[Path]:
+                     progress: bool = True, randomise: DomainRandomisation | None = None) -> list[Path]:
     """Write ``num_logs`` simulated logs as ``out_dir/<log_id>/`` in the raw AV2 sensor layout.
 
     Sweeps are 10 Hz (``FRAME_INTERVAL_NS`` = 100 ms apart). Resumable: a log directory appears only
     once complete (built under ``out_dir/.partial`` and renamed), and logs already present are kept.
     ``out_dir/simulation.json`` records the arguments; resuming with different ones is an error.
     ``motion_distortion`` (None = the preset's setting) switches the rolling shutter on or off.
+    ``randomise``: each log gets its own sensor and traffic drawn around the preset
+    (:class:`deltaflow.sim.randomise.DomainRandomisation`; the manifest records each log's draw).
     Returns the log directories in log order.
     """
     from deltaflow.sim.av2_writer import write_log, write_sweep
@@ -93,12 +101,13 @@ def simulate_dataset(out_dir: str | Path, num_logs: int, num_frames: int, seed: 
         "format": "argoverse2-sensor", "generator": "deltaflow.sim", "seed": int(seed),
         "num_frames": int(num_frames), "frame_interval_ns": FRAME_INTERVAL_NS,
         "preset": preset if isinstance(preset, str) else "custom", "config": config.model_dump(mode="json"),
+        "randomise": None if randomise is None else randomise.model_dump(mode="json"),
         "logs": {},
     }
     manifest_path = out_dir / MANIFEST_NAME
     if manifest_path.exists():
         old = json.loads(manifest_path.read_text())
-        for key in ("seed", "num_frames", "config"):
+        for key in ("seed", "num_frames", "config", "randomise"):
             if old.get(key) != manifest[key]:
                 raise ValueError(f"{manifest_path}: holds logs simulated with a different {key} "
                                  f"({old.get(key)!r}); use another OUT_DIR or the same arguments")
@@ -123,7 +132,8 @@ def simulate_dataset(out_dir: str | Path, num_logs: int, num_frames: int, seed: 
                 write_sweep(tmp, ts, sweep)
                 bar.update(1)
 
-            log = simulate_log(config, num_frames, rng, on_sweep=on_sweep)
+            log_config = config if randomise is None else randomise.draw(config, randomise_rng(seed, k))
+            log = simulate_log(log_config, num_frames, rng, on_sweep=on_sweep)
             assert log.log_id == log_id
             write_log(tmp, log, sweeps=False)
             shutil.rmtree(final, ignore_errors=True)

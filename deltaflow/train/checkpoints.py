@@ -284,10 +284,28 @@ def _check_left_to_train(config: RunConfig, path: Path, done: Progress) -> Progr
 def load_init_weights(module: "SceneFlowModule", path: str | Path) -> str:
     """Load the model weights of any checkpoint deltaflow reads (its own files, its training checkpoints,
     reference checkpoints) into ``module.model``, strictly. Returns a line saying what was loaded."""
-    from deltaflow.models.checkpoint import CheckpointError, load_state_strict, read_checkpoint, split_checkpoint
+    from deltaflow.models.checkpoint import (
+        CheckpointContents,
+        CheckpointError,
+        load_state_strict,
+        read_checkpoint,
+        split_checkpoint,
+    )
 
+    from deltaflow.models.bundled import BUNDLED, PRETRAIN_HINT, bundled_path
+    from deltaflow.models.weights_file import SUFFIX, read_weights
+
+    if str(path) in BUNDLED:   # the weights that ship with deltaflow
+        name, path = str(path), bundled_path(str(path))
+        if not path.is_file():
+            raise FileNotFoundError(f"--init {name}: its bundled weights are not in this build ({path} is missing); "
+                                    f"they are made by {PRETRAIN_HINT}")
     path = Path(path)
-    contents = split_checkpoint(read_checkpoint(path), path)
+    if path.suffix == SUFFIX:
+        wf = read_weights(path)
+        contents = CheckpointContents(wf.config, wf.state, "weights file")
+    else:
+        contents = split_checkpoint(read_checkpoint(path), path)
     model = module.run_config.model
     name = contents.config.get("name")
     if name != model.name:

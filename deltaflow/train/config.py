@@ -70,7 +70,9 @@ class TrainConfig(StrictModel):
     log_every_n_steps: int = Field(10, ge=1)
     output_dir: str = "runs"
     run_name: str | None = Field(None, description="default: the preset name")
-    progress_bar: bool = True
+    progress_bar: bool = Field(True, description="a bar of the steps on a terminal (log lines elsewhere); false: "
+                               "log lines only")
+    progress_every_n_steps: int = Field(50, ge=1, description="steps between progress log lines")
     deterministic: bool = False
 
     @model_validator(mode="after")

@@ -26,6 +26,7 @@ from deltaflow.train.checkpoints import (
 from deltaflow.train.config import RunConfig
 from deltaflow.train.datamodule import SceneFlowDataModule
 from deltaflow.train.module import VAL_METRIC, SceneFlowModule
+from deltaflow.train.progress import StepProgress
 from deltaflow.train.thread_policy import ThreadPolicyCallback
 
 __all__ = ["NothingToTrain", "Progress", "build_trainer", "check_run_folder", "find_last_checkpoint_callback",
@@ -103,7 +104,8 @@ def build_trainer(config: RunConfig, has_val: bool, extra_callbacks: list | None
         warnings.warn("sync_batchnorm needs GPUs (torch's SyncBatchNorm has no CPU kernel): CPU ranks use "
                       "their own batch statistics; DDP still broadcasts rank 0's running stats each step",
                       stacklevel=2)
-    callbacks = [LearningRateMonitor(logging_interval="step"), ThreadPolicyCallback(), *(extra_callbacks or [])]
+    callbacks = [LearningRateMonitor(logging_interval="step"), ThreadPolicyCallback(),
+                 StepProgress(t.progress_every_n_steps, bar=None if t.progress_bar else False), *(extra_callbacks or [])]
     if has_val:
         callbacks.append(TopKCheckpoint(
             dirpath=last_checkpoint(config).parent, filename="epoch{epoch:03d}-step{step:07d}-dyn{val/dynamic_mean:.4f}",
@@ -132,7 +134,7 @@ def build_trainer(config: RunConfig, has_val: bool, extra_callbacks: list | None
         logger=logger,
         callbacks=callbacks,
         plugins=[AtomicCheckpointIO()],
-        enable_progress_bar=t.progress_bar,
+        enable_progress_bar=False,   # StepProgress: steps of the whole run, and log lines off a terminal
         deterministic=t.deterministic,
         # Our samplers shard over ranks themselves (no padded duplicates in validation).
         use_distributed_sampler=False,

@@ -27,9 +27,11 @@ def flow_to_rgb(flow_xy: np.ndarray, max_magnitude: float) -> np.ndarray:
 
 
 def save_bev(path: str | Path, points: np.ndarray, panels: dict[str, np.ndarray], extent_m: float = 35.0,
-             max_magnitude: float | None = None, title: str | None = None, point_size: float | None = None) -> Path:
+             max_magnitude: float | None = None, title: str | None = None, point_size: float | None = None,
+             error: np.ndarray | None = None, error_title: str = "end-point error") -> Path:
     """One BEV panel per entry of ``panels`` (name → (N, 3) residual flow of ``points``), shared colour scale,
-    plus a colour-wheel legend. Returns the written PNG path."""
+    plus a colour-wheel legend; ``error``: (N,) per-point error in metres, drawn as one more panel on a
+    heat scale (black = none) with its colour bar. Returns the written PNG path."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -47,19 +49,34 @@ def save_bev(path: str | Path, points: np.ndarray, panels: dict[str, np.ndarray]
     near = (np.abs(points[:, 0]) <= extent_m) & (np.abs(points[:, 1]) <= extent_m)
     if point_size is None:  # sparse scans need bigger dots to be seen
         point_size = float(np.clip(30000 / max(int(near.sum()), 1), 0.3, 4.0))
-    n = len(panels)
+    if error is not None and np.shape(error) != (len(points),):
+        raise ValueError(f"error has shape {np.shape(error)}, expected ({len(points)},)")
+    n = len(panels) + (error is not None)
     fig, axes = plt.subplots(1, n + 1, figsize=(5.2 * n + 1.6, 5.4),
                              gridspec_kw={"width_ratios": [1] * n + [0.3]})
-    for ax, (name, f) in zip(axes[:-1], panels.items()):
-        rgb = flow_to_rgb(np.nan_to_num(f[near, :2]), max_magnitude)
+
+    def frame(ax, name):
         ax.set_facecolor("0.15")
-        ax.scatter(points[near, 0], points[near, 1], c=rgb, s=point_size, linewidths=0)
         ax.set_xlim(-extent_m, extent_m)
         ax.set_ylim(-extent_m, extent_m)
         ax.set_aspect("equal")
         ax.set_title(name)
         ax.set_xlabel("x (m, forward)")
         ax.set_ylabel("y (m, left)")
+
+    for ax, (name, f) in zip(axes, panels.items()):
+        rgb = flow_to_rgb(np.nan_to_num(f[near, :2]), max_magnitude)
+        frame(ax, name)
+        ax.scatter(points[near, 0], points[near, 1], c=rgb, s=point_size, linewidths=0)
+    if error is not None:
+        ax = axes[n - 1]
+        frame(ax, error_title)
+        e = np.nan_to_num(np.asarray(error, dtype=np.float64)[near])
+        top = float(max(np.percentile(e, 99.5), 0.05)) if len(e) else 1.0
+        order = np.argsort(e)   # the largest errors on top
+        dots = ax.scatter(points[near][order, 0], points[near][order, 1], c=e[order], cmap="inferno", vmin=0.0,
+                          vmax=top, s=point_size, linewidths=0)
+        fig.colorbar(dots, cax=ax.inset_axes([1.02, 0.0, 0.035, 1.0]), label="m")   # the panel keeps its size
     _colour_wheel(axes[-1], max_magnitude)
     if title:
         fig.suptitle(title)
@@ -83,10 +100,32 @@ def _colour_wheel(ax, max_magnitude: float) -> None:
     ax.axis("off")
 
 
+MOVING_M = 0.05   # residual flow per frame above which a point moves (0.5 m/s at 10 Hz: the official threshold)
+
+
+def residual_gt(sample) -> tuple[np.ndarray, np.ndarray]:
+    """(points, ground-truth residual flow) of the non-ground points of a sample's P_{t−1}."""
+    from deltaflow.geometry import ego_flow, relative_pose
+
+    f = sample.frames
+    ego = ego_flow(relative_pose(f[-1].pose, f[-2].pose), f[-2].points.astype(np.float64)).astype(np.float32)
+    keep = ~f[-2].ground_mask
+    return f[-2].points[keep], (sample.labels.flow_total - ego)[keep]
+
+
+def busiest_sample(dataset) -> int:
+    """Index of the labelled sample whose P_{t−1} has the most moving non-ground points (the first on a tie)."""
+    counts = [int((np.linalg.norm(residual_gt(dataset[i])[1], axis=1) > MOVING_M).sum()) for i in range(len(dataset))]
+    if not counts:
+        raise ValueError("no labelled samples to choose from")
+    return int(np.argmax(counts))
+
+
 def save_sample_bev(path: str | Path, model, sample, method: str = "ΔFlow prediction") -> Path:
     """The picture of one labelled dataset sample (``SceneFlowDataset`` item): ground-truth and predicted
-    residual flow (ego motion removed) of the non-ground points of P_{t−1}, side by side, titled with the
-    log, the frame and the mean EPE. ``model``: a loaded model (``predict`` on the sample's frames)."""
+    residual flow (ego motion removed) of the non-ground points of P_{t−1} and the error, side by side,
+    titled with the log, the frame, the moving points and the mean EPE. ``model``: a loaded model
+    (``predict`` on the sample's frames)."""
     from deltaflow.geometry import ego_flow, relative_pose
 
     frames = [f.points for f in sample.frames]
@@ -99,6 +138,9 @@ def save_sample_bev(path: str | Path, model, sample, method: str = "ΔFlow predi
     gt_res = (sample.labels.flow_total - ego)[keep]
     pred_res = (pred - ego)[keep]
     epe = np.linalg.norm(pred_res - gt_res, axis=1)
-    return save_bev(path, pts, {"ground truth (ego motion removed)": gt_res, method: pred_res},
+    moving = np.linalg.norm(gt_res, axis=1) > MOVING_M
+    on_moving = f", {epe[moving].mean():.3f} m on the {int(moving.sum())} moving" if moving.any() else ""
+    return save_bev(path, pts, {"ground truth (ego motion removed)": gt_res, method: pred_res}, error=epe,
+                    error_title="error |prediction − ground truth|",
                     title=f"{sample.log_id}  frame {sample.frames[-2].timestamp}  — mean EPE {epe.mean():.3f} m "
-                          f"on {len(pts)} non-ground points")
+                          f"on {len(pts)} non-ground points{on_moving}")

@@ -48,7 +48,7 @@ def test_good_sample_writes_flow(tmp_path, capsys, out):
 
 @pytest.mark.parametrize("case, argv_edit, words", [
     ("missing input", {"input": "nope.npz"}, ["nope.npz", "no such file"]),
-    ("unknown model", {"model": "deltaflow-lcoal"}, ["'deltaflow-lcoal'", "neither a checkpoint file nor a preset"]),
+    ("unknown model", {"model": "deltaflow-lcoal"}, ["'deltaflow-lcoal'", "is neither bundled weights, a weights or checkpoint file nor a preset"]),
     ("missing checkpoint", {"model": "missing.ckpt"}, ["missing.ckpt", "does not exist"]),
     ("cuda without CUDA", {"extra": ["--device", "cuda"]}, ["device 'cuda'", "devices here: cpu"]),
     ("bad device name", {"extra": ["--device", "gpu0"]}, ["'gpu0'", "devices here"]),

@@ -93,7 +93,7 @@ def test_resume_keeps_finished_logs(data, tmp_path, capsys):
     (["--model", "ego-motion", "-o", "{data}/flows.h5"], ["inside the data folder"]),
     (["--model", "ego-motion", "-o", "{tmp}/flows.npy"], ["must end in .h5"]),
     (["--model", "ego-motion", "-o", "{tmp}/x.h5", "--batch-size", "0"], ["--batch-size must be ≥ 1"]),
-    (["--model", "deltaflow-lcoal", "-o", "{tmp}/x.h5"], ["neither a checkpoint file nor a preset"]),
+    (["--model", "deltaflow-lcoal", "-o", "{tmp}/x.h5"], ["is neither bundled weights, a weights or checkpoint file nor a preset"]),
 ])
 def test_folder_slips(data, tmp_path, capsys, argv_tail, words):
     argv = ["predict", str(data)] + [a.format(data=data, tmp=tmp_path) for a in argv_tail] + ["--no-progress"]

@@ -205,6 +205,28 @@ def test_init_starts_a_new_training_from_the_weights(preset, simulated_training_
     capsys.readouterr()
 
 
+def test_init_from_a_weights_file_and_from_bundled_weights(preset, simulated_training_data, tmp_path, capsys,
+                                                           monkeypatch):
+    from deltaflow.models import bundled
+    from deltaflow.models.weights_file import save_weights
+    from deltaflow.train.checkpoints import load_init_weights
+    from deltaflow.train.config import load_run_config
+    from deltaflow.train.module import SceneFlowModule
+
+    torch.manual_seed(4)
+    tiny = TinyFlow(TinyConfig())
+    path = save_weights(tiny, tmp_path / "deltaflow-sim.safetensors", {"name": "tiny"})
+    module = SceneFlowModule(load_run_config(preset))
+    assert "(weights file checkpoint)" in load_init_weights(module, path)
+    assert all(torch.equal(module.model.state_dict()[k], v) for k, v in tiny.state_dict().items())
+    monkeypatch.setattr(bundled, "weights_dir", lambda: tmp_path)
+    assert _train(preset, simulated_training_data, "a", init="deltaflow-sim") == 0
+    assert f"initialised tiny_test with the weights of {path}" in capsys.readouterr().out
+    monkeypatch.setattr(bundled, "weights_dir", lambda: tmp_path / "none")
+    assert _train(preset, simulated_training_data, "b", init="deltaflow-sim") == 1
+    assert "--init deltaflow-sim: its bundled weights are not in this build" in _one_line_error(capsys)
+
+
 def test_init_with_another_model_is_refused(preset, simulated_training_data, tmp_path, capsys):
     from deltaflow.models.checkpoint import save_checkpoint
     from deltaflow.models.networks.ego_motion import EgoMotionConfig, EgoMotionFlow

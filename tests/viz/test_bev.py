@@ -22,3 +22,40 @@ def test_save_bev_writes_png(tmp_path):
     assert not list(tmp_path.glob("*.tmp.png"))
     with pytest.raises(ValueError, match="panel 'bad'"):
         save_bev(tmp_path / "x.png", pts, {"bad": flow[:10]})
+
+
+def test_save_bev_with_an_error_panel(tmp_path):
+    import matplotlib.image as mpimg
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-30, 30, (500, 3))
+    flow = np.zeros((500, 3))
+    one = save_bev(tmp_path / "two.png", pts, {"gt": flow, "pred": flow})
+    three = save_bev(tmp_path / "three.png", pts, {"gt": flow, "pred": flow}, error=np.abs(rng.normal(0, 0.1, 500)))
+    assert mpimg.imread(three).shape[1] > mpimg.imread(one).shape[1]   # one panel wider
+    with pytest.raises(ValueError, match=r"error has shape \(10,\)"):
+        save_bev(tmp_path / "x.png", pts, {"gt": flow}, error=np.zeros(10))
+
+
+class _Sample:
+    """The parts of a dataset sample that busiest_sample reads: frames t−1, t and the labels."""
+
+    def __init__(self, moving: int, n: int = 20):
+        from types import SimpleNamespace
+
+        pts = np.zeros((n, 3), np.float32)
+        pts[:, 0] = np.arange(n)
+        flow = np.zeros((n, 3), np.float32)
+        flow[:moving, 0] = 0.3            # moving: 3 m/s at 10 Hz
+        flow[moving:moving + 2, 0] = 0.04  # below the 0.05 m threshold: static
+        frame = SimpleNamespace(points=pts, pose=np.eye(4), ground_mask=np.zeros(n, bool))
+        self.frames = [frame, frame]
+        self.labels = SimpleNamespace(flow_total=flow)
+
+
+def test_busiest_sample_counts_moving_points_of_the_residual_flow():
+    from deltaflow.viz.bev import busiest_sample
+
+    assert busiest_sample([_Sample(2), _Sample(7), _Sample(5), _Sample(7)]) == 1
+    with pytest.raises(ValueError, match="no labelled samples"):
+        busiest_sample([])
