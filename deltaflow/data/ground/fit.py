@@ -40,8 +40,7 @@ def fit_ground_plane(points: np.ndarray, threshold_m: float = 0.3, iterations: i
         return np.array([0.0, 0.0, 1.0, -float(np.median(low[:, 2]))])
     n, a = n[ok], a[ok]
     d = -(n * a).sum(axis=1)
-    dist = np.abs(score_pts @ n.T + d)                      # (P, K)
-    best = int(np.argmax((dist <= threshold_m).sum(axis=0)))
+    best = int(np.argmax(inlier_counts(score_pts, n, d, threshold_m)))
     plane = np.append(n[best], d[best])
     inliers = low[np.abs(low @ plane[:3] + plane[3]) <= threshold_m]
     if len(inliers) >= 3:  # least-squares refinement: normal = smallest singular vector
@@ -52,6 +51,31 @@ def fit_ground_plane(points: np.ndarray, threshold_m: float = 0.3, iterations: i
         if normal[2] >= np.cos(np.deg2rad(max_tilt_deg)):
             plane = np.append(normal, -normal @ centre)
     return plane
+
+
+SCORE_CHUNK = 512   # points per block of the plane scores: a block's (512, K) distances stay in cache
+
+
+def inlier_counts(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, threshold_m: float) -> np.ndarray:
+    """(K,) how many ``points`` lie within ``threshold_m`` of each plane (normals (K, 3), offsets (K,)).
+
+    The distances are the same products as one (P, 3) @ (3, K) matrix product (row blocks of it give the
+    same bits), taken a block of points at a time into reused buffers: the whole (P, K) array, its sum
+    and its absolute value would each stream through memory."""
+    k = len(normals)
+    counts = np.zeros(k, dtype=np.int64)
+    nt = np.ascontiguousarray(normals.T)
+    dist = np.empty((min(SCORE_CHUNK, len(points)), k))
+    near = np.empty(dist.shape, dtype=bool)
+    for start in range(0, len(points), SCORE_CHUNK):
+        block = points[start:start + SCORE_CHUNK]
+        e, b = dist[:len(block)], near[:len(block)]
+        np.matmul(block, nt, out=e)
+        e += offsets
+        np.abs(e, out=e)
+        np.less_equal(e, threshold_m, out=b)
+        counts += b.sum(axis=0)
+    return counts
 
 
 def ground_mask_ransac(points: np.ndarray, threshold_m: float = 0.3, seed: int = 0, **kwargs) -> np.ndarray:
