@@ -21,6 +21,7 @@ from deltaflow.categories import CATEGORY_TO_INDEX
 from deltaflow.config import StrictModel
 from deltaflow.data.av2.log import Cuboids
 from deltaflow.data.av2.official_f32 import transform_points_f32
+from deltaflow.data.point_index import PointGrid
 from deltaflow.geometry import ego_flow, inverse_se3, se3_from_rt
 
 # Corner order of av2's Cuboid.vertices_m (the interior test uses corners 1, 2, 3, 6).
@@ -68,24 +69,8 @@ def cuboid_poses(c: Cuboids) -> np.ndarray:
     return se3_from_rt(R, c.translation)
 
 
-class XSortedPoints:
-    """Points sorted by x once per sweep, so each box only looks at the points of its x slab."""
-
-    def __init__(self, points: np.ndarray):
-        self.points = points
-        self.order = np.argsort(points[:, 0], kind="stable")
-        self.x = points[self.order, 0]
-
-    def near(self, centre: np.ndarray, reach: float) -> np.ndarray:
-        lo = int(np.searchsorted(self.x, centre[0] - reach, side="left"))
-        hi = int(np.searchsorted(self.x, centre[0] + reach, side="right"))
-        idx = self.order[lo:hi]
-        close = (np.abs(self.points[idx, 1:] - centre[1:]) <= reach).all(axis=1)
-        return np.sort(idx[close])
-
-
 def interior_indices(points: np.ndarray, ego_SE3_obj: np.ndarray, size_lwh: np.ndarray,
-                     index: XSortedPoints | None = None) -> np.ndarray:
+                     index: PointGrid | None = None) -> np.ndarray:
     """Sorted indices of the points inside one cuboid, with av2's exact arithmetic
     (``compute_interior_points_mask``)."""
     corners_obj = (size_lwh / 2.0) * _UNIT_CORNERS
@@ -159,7 +144,7 @@ def compute_flow_labels(
     T1 = cuboid_poses(c1)
     # Like av2's dict(zip(uuids, cuboids)): the last box of a track wins.
     next_of = {str(u): i for i, u in enumerate(c1.track_uuid)}
-    index = XSortedPoints(points) if len(c0) else None
+    index = PointGrid(points) if len(c0) else None
     if options.himo and (city_SE3_ego0 is None or city_SE3_ego1 is None):
         raise ValueError("HiMo box growth needs city_SE3_ego0 and city_SE3_ego1")
     for k in range(len(c0)):

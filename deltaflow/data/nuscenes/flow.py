@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 
 from deltaflow.categories import CATEGORY_TO_INDEX
 from deltaflow.config import StrictModel
-from deltaflow.data.av2.flow import XSortedPoints
+from deltaflow.data.point_index import PointGrid
 from deltaflow.data.nuscenes.tables import Box
 from deltaflow.geometry import inverse_se3, relative_pose, transform_points
 
@@ -95,7 +95,7 @@ def compute_flow_labels(points_ego0: np.ndarray, world_SE3_ego0: np.ndarray, wor
     valid = np.ones(n, dtype=bool)
     category = np.zeros(n, dtype=np.uint8)
     instance = np.zeros(n, dtype=np.int16)
-    index = XSortedPoints(p0) if boxes else None
+    index = PointGrid(p0) if boxes else None
     ego1_SE3_world = inverse_se3(world_SE3_ego1)
     ego0_SE3_world = inverse_se3(world_SE3_ego0)
     scale = np.array([options.box_scale_lw, options.box_scale_lw, options.box_scale_h])

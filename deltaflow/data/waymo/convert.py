@@ -42,6 +42,7 @@ from deltaflow.data.ground.raster import HeightRaster
 from deltaflow.data.ingest.attrs import LogAttrs
 from deltaflow.data.ingest.frames import Frame, LogPlan
 from deltaflow.data.ingest.writer import LogResult, write_log
+from deltaflow.data.point_index import PointGrid
 from deltaflow.data.waymo.frame import WaymoFrame, decode_frame
 from deltaflow.data.waymo.range_image import apply_rigid
 from deltaflow.data.waymo.tfrecord import WaymoDataError, read_records
@@ -82,14 +83,23 @@ def _box_distance(points: np.ndarray, box) -> np.ndarray:
 
 def point_boxes(frame: WaymoFrame, margin_m: float) -> np.ndarray:
     """(N,) index into ``frame.boxes`` of each point's box (−1 = none): the nearest box within ``margin_m``
-    of the point's class (1..4), or of any class for a point without a flow label (class −1)."""
+    of the point's class (1..4), or of any class for a point without a flow label (class −1).
+
+    Each box measures only the points of a cube around it that holds every point within ``margin_m``
+    of it (``PointGrid``): the others are farther, so the result is that of measuring every point."""
     out = np.full(len(frame.points), -1, dtype=np.int64)
     best = np.full(len(frame.points), np.inf)
+    grid = PointGrid(frame.points) if frame.boxes else None
+    of_class: dict[int, np.ndarray] = {}
     for j, box in enumerate(frame.boxes):
-        m = (frame.flow_class == box.label_type) | (frame.flow_class == -1)
-        if not m.any():
+        if box.label_type not in of_class:
+            of_class[box.label_type] = (frame.flow_class == box.label_type) | (frame.flow_class == -1)
+        half = 0.5 * np.asarray(box.lwh, dtype=np.float64)
+        reach = max(float(np.hypot(half[0], half[1])), float(half[2])) + margin_m + 0.01
+        idx = grid.near(np.asarray(box.center, dtype=np.float64), reach)
+        idx = idx[of_class[box.label_type][idx]]
+        if not len(idx):
             continue
-        idx = np.nonzero(m)[0]
         dist = _box_distance(frame.points[idx], box)
         take = (dist <= margin_m) & (dist < best[idx])
         best[idx[take]] = dist[take]
