@@ -132,12 +132,16 @@ def frame_from_arrays(where: str, context_name: str, timestamp_us: int, pose: np
     """The TOP first return's points and labels from decoded range images (both layouts end here)."""
     h, w, _ = image.shape
     rows, cols = np.nonzero(image[..., 0] > 0)
-    pixel_pose = None
+    pixel_pose = column_pose = None
     if pose_image is not None:
         if pose_image.shape[:2] != (h, w):
             raise WaymoDataError(f"{where}: TOP range_image_pose is {list(pose_image.shape[:2])}, range image {[h, w]}")
-        pixel_pose = pose_image[rows, cols]
-    points = pixel_points(rows, cols, image[rows, cols, 0], inclinations, w, extrinsic, pixel_pose, pose)
+        if (pose_image == pose_image[:1]).all():     # one pose per column (its firing time): matrices per column
+            column_pose = pose_image[0]
+        else:
+            pixel_pose = pose_image[rows, cols]
+    points = pixel_points(rows, cols, image[rows, cols, 0], inclinations, w, extrinsic, pixel_pose, pose,
+                          column_pose=column_pose)
     velocity = flow_class = None
     if flow is not None:
         if flow.shape[:2] != (h, w) or flow.shape[2] < 4:

@@ -61,29 +61,45 @@ def pose_to_euler(T: np.ndarray) -> np.ndarray:
 
 
 def apply_rigid(T: np.ndarray, points: np.ndarray, inverse: bool = False) -> np.ndarray:
-    """(N, 3) float64 T·p (or T⁻¹·p) by broadcasting: a (N, 3) @ (3, 3) BLAS product is up to 8× slower
-    when other processes hold the cores (its threads wait on each other), and this runs per point."""
+    """(N, 3) float64 T·p (or T⁻¹·p) by elementwise products, one output column at a time: a (N, 3) @
+    (3, 3) BLAS product is up to 8× slower when other processes hold the cores (its threads wait on each
+    other), and (N, 1) × (3,) broadcasts are several times slower than 1-D operations; the sums are
+    taken in the order ((x·r₀ + y·r₁) + z·r₂) + t either way."""
     T = np.asarray(T, dtype=np.float64)
     p = np.asarray(points, dtype=np.float64)
     R, t = T[:3, :3], T[:3, 3]
-    if inverse:
-        p = p - t
-        return p[:, 0:1] * R[0] + p[:, 1:2] * R[1] + p[:, 2:3] * R[2]
-    return p[:, 0:1] * R[:, 0] + p[:, 1:2] * R[:, 1] + p[:, 2:3] * R[:, 2] + t
+    x, y, z = (p[:, k] - t[k] for k in range(3)) if inverse else (np.ascontiguousarray(p[:, k]) for k in range(3))
+    out = np.empty((len(p), 3))
+    for k in range(3):
+        if inverse:
+            out[:, k] = x * R[0, k] + y * R[1, k] + z * R[2, k]
+        else:
+            out[:, k] = x * R[k, 0] + y * R[k, 1] + z * R[k, 2] + t[k]
+    return out
 
 
 def pixel_points(rows: np.ndarray, cols: np.ndarray, ranges: np.ndarray, beam_inclinations: np.ndarray,
                  width: int, extrinsic: np.ndarray, pixel_pose: np.ndarray | None = None,
-                 frame_pose: np.ndarray | None = None) -> np.ndarray:
+                 frame_pose: np.ndarray | None = None, column_pose: np.ndarray | None = None) -> np.ndarray:
     """(N, 3) float64 vehicle-frame points of the pixels (rows, cols) with these ranges.
 
-    ``pixel_pose`` (N, 6) and ``frame_pose`` (4, 4) apply the per-pixel pose compensation."""
-    incl = row_inclinations(beam_inclinations)[rows]
-    az = column_azimuths(width, extrinsic)[cols]
+    ``pixel_pose`` (N, 6) and ``frame_pose`` (4, 4) apply the per-pixel pose compensation;
+    ``column_pose`` (W, 6) is the same where every pixel of a column has its column's pose (what
+    ``frame_from_arrays`` finds in the pose image): the matrices are then made once per column, not
+    once per pixel, with the same arithmetic, so the points are the same bits."""
+    incl = row_inclinations(beam_inclinations)
+    az = column_azimuths(width, extrinsic)
     r = np.asarray(ranges, dtype=np.float64)
-    ci = np.cos(incl)
-    p_sensor = np.stack([r * ci * np.cos(az), r * ci * np.sin(az), r * np.sin(incl)], axis=-1)
+    ci = np.cos(incl)[rows]                       # per row and per column, then per pixel: the same values
+    p_sensor = np.stack([r * ci * np.cos(az)[cols], r * ci * np.sin(az)[cols], r * np.sin(incl)[rows]], axis=-1)
     p = apply_rigid(extrinsic, p_sensor)
+    if column_pose is not None:
+        T = euler_pose_matrices(column_pose)                           # (W, 4, 4) vehicle(t_column) → world
+        world = np.empty_like(p)
+        for k in range(3):    # the sums of the per-pixel form below, in its order
+            world[:, k] = (T[:, k, 0][cols] * p[:, 0] + T[:, k, 1][cols] * p[:, 1] + T[:, k, 2][cols] * p[:, 2]
+                           + T[:, k, 3][cols])
+        return apply_rigid(frame_pose, world, inverse=True)
     if pixel_pose is not None:
         T = euler_pose_matrices(pixel_pose)                            # (N, 4, 4) vehicle(t_pixel) → world
         world = (T[:, :3, 0] * p[:, 0:1] + T[:, :3, 1] * p[:, 1:2] + T[:, :3, 2] * p[:, 2:3]) + T[:, :3, 3]
