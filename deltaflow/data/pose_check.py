@@ -218,7 +218,7 @@ class _Scan:
 
         p = np.asarray(points, dtype=np.float64)
         p = p[np.isfinite(p).all(axis=1)]
-        r = np.linalg.norm(p[:, :2], axis=1)
+        r = np.sqrt(p[:, 0] * p[:, 0] + p[:, 1] * p[:, 1])     # = norm(p[:, :2], axis=1), bit for bit
         p = _voxel_thin(p[(r >= MIN_RANGE_M) & (r <= MAX_RANGE_M)], TARGET_VOXEL_M)
         if len(p) < MIN_POINTS:
             return None
@@ -247,8 +247,8 @@ def _voxel_thin(p: np.ndarray, size: float) -> np.ndarray:
     if not len(p):
         return p
     key = np.floor(p / size).astype(np.int64)
-    key -= key.min(axis=0)
-    span = key.max(axis=0) + 1
+    key -= [key[:, k].min() for k in range(3)]        # per column: faster than reducing (N, 3) along N
+    span = [key[:, k].max() + 1 for k in range(3)]
     flat = (key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]
     return p[np.sort(np.unique(flat, return_index=True)[1])]
 

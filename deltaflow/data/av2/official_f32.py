@@ -102,8 +102,9 @@ def transform_points_f32(dst_SE3_src_f32: np.ndarray, points: np.ndarray) -> np.
     """
     T = np.asarray(dst_SE3_src_f32, dtype=np.float32)
     p = np.asarray(points, dtype=np.float32)
-    x, y, z = p[:, 0:1], p[:, 1:2], p[:, 2:3]
-    even = x * T[:3, 0] + z * T[:3, 2]
-    odd = y * T[:3, 1] + T[:3, 3]
+    x, y, z = (np.ascontiguousarray(p[:, k]) for k in range(3))
+    out = np.empty((len(p), 3), dtype=np.float32)
+    for k in range(3):   # one output column at a time: 1-D float32 operations, the same bits as (N, 3) ones
+        out[:, k] = (x * T[k, 0] + z * T[k, 2]) + (y * T[k, 1] + T[k, 3])
     # kornia then divides by (w + 1e-8) with w == 1 for a rigid transform: 1 + 1e-8 == 1 in float32.
-    return even + odd
+    return out

@@ -31,20 +31,27 @@ class HeightRaster:
     s: float                      # scale: raster cells per metre
     rounded: bool = False         # snap to the nearest cell (ZeroFlow) instead of truncating (AV2)
 
+    def cell_columns(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) int64 column and (N,) row of each point's cell, computed one axis at a time (1-D arrays:
+        several times faster than (N, 2) broadcasts, and the same arithmetic)."""
+        x, y = points_world[:, 0], points_world[:, 1]
+        if self.rounded:
+            return tuple(np.round((x * self.R[k, 0] + y * self.R[k, 1] + self.t[k]) * self.s).astype(np.int64)
+                         for k in (0, 1))
+        xy = points_world[:, :2] @ self.R.T    # the BLAS product (its fused multiply-adds) av2's arithmetic has
+        return tuple(((xy[:, k] + self.t[k]) * self.s).astype(np.int64) for k in (0, 1))
+
     def cells(self, points_world: np.ndarray) -> np.ndarray:
         """(N, 2) int64 column, row of each point's cell."""
-        if self.rounded:
-            xy = points_world[:, 0:1] * self.R[:, 0] + points_world[:, 1:2] * self.R[:, 1]
-            return np.round((xy + self.t) * self.s).astype(np.int64)
-        return ((points_world[:, :2] @ self.R.T + self.t) * self.s).astype(np.int64)
+        return np.stack(self.cell_columns(points_world), axis=1)
 
     def height_at(self, points_world: np.ndarray) -> np.ndarray:
         """(N,) float64 raster height under each world-frame point; NaN outside the raster."""
-        ij = self.cells(points_world)
+        col, row = self.cell_columns(points_world)
         H, W = self.height.shape
-        inside = (ij[:, 1] >= 0) & (ij[:, 1] < H) & (ij[:, 0] >= 0) & (ij[:, 0] < W)
+        inside = (row >= 0) & (row < H) & (col >= 0) & (col < W)
         h = np.full(len(points_world), np.nan)
-        h[inside] = self.height[ij[inside, 1], ij[inside, 0]]
+        h[inside] = self.height.ravel()[row[inside] * W + col[inside]]
         return h
 
     def ground_mask(self, points_world: np.ndarray, threshold_m: float = GROUND_THRESHOLD_M) -> np.ndarray:
