@@ -121,3 +121,35 @@ def test_frame_count_variants_set_num_frames_and_keep_the_named_ones():
     assert train_synthetic.variant_overrides("frames_deltaflow_8f") == ["model.num_frames=8"]
     assert train_synthetic.variant_overrides("deltaflow_5f_deflow_loss") == ["model.num_frames=5",
                                                                              "train.loss.name=deflow"]
+
+
+def test_preprocess_speed_amortises_the_poses_check():
+    import preprocess_speed
+
+    # 40 frames in 5 s of which the check took 1 s: 0.1 s per frame, + 1 s over 200 frames = 0.105 s.
+    assert abs(preprocess_speed.amortised_rate(40, 5.0, 1.0, 200) - 1 / 0.105) < 1e-9
+    assert preprocess_speed.amortised_rate(10, 1.0, 0.0, 150) == 10.0
+    assert preprocess_speed.cli_args("bag", REPO, REPO)[:2] == ["rosbag", str(REPO / "bag")]
+
+
+def test_same_outputs_finds_every_difference(tmp_path):
+    import h5py
+    import numpy as np
+    import same_outputs
+
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        with h5py.File(tmp_path / name / "log.h5", "w") as h5:
+            h5.attrs["pose_check"] = "ok"
+            h5.attrs["ssl_label_seconds"] = 1.0 if name == "a" else 2.0    # timing: not compared
+            g = h5.create_group("0")
+            g["lidar"] = np.zeros((3, 3), np.float32)
+            g["flow"] = np.array([0.0, -0.0 if name == "b" else 0.0])      # bitwise: −0.0 ≠ 0.0
+    diffs, files, datasets = same_outputs.compare(tmp_path / "a", tmp_path / "b")
+    assert (files, datasets) == (1, 2) and diffs == ["log.h5: /0/flow: values differ"]
+    with h5py.File(tmp_path / "b" / "log.h5", "a") as h5:
+        h5["0/flow"][...] = 0.0
+        h5.attrs["pose_check"] = "FAILED"
+        h5["0"].attrs["extra"] = 1
+    diffs, _, _ = same_outputs.compare(tmp_path / "a", tmp_path / "b")
+    assert diffs == ["log.h5: /: attribute pose_check: 'ok' vs 'FAILED'", "log.h5: /0: attribute extra only in B"]
