@@ -119,12 +119,16 @@ def export(out: Path, steps: int, seed: int, path: Path, data: dict, state: dict
     from deltaflow.models.weights_file import save_weights
     from deltaflow.train.run import last_checkpoint
 
-    model = deltaflow.load(last_checkpoint(run_config(out, steps, seed)), device="cpu")
+    ckpt = last_checkpoint(run_config(out, steps, seed))
+    model = deltaflow.load(ckpt, device="cpu")
+    # our own checkpoint, written by this script: its optimiser step count
+    done = int(torch.load(ckpt, map_location="cpu", weights_only=False)["global_step"])
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=REPO).stdout.strip()
     wall = sum(s["wall_s"] for s in state["sittings"])
     provenance = {
         "name": path.stem,
         "recipe": {"command": state["command"], "preset": PRESET, "overrides": RECIPE, "steps": steps,
+                   "steps_done": done, "finished": done >= steps,
                    "wall_h": round(wall / 3600, 2), "sittings": len(state["sittings"]), "commit": commit,
                    "host": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch "
                            f"{torch.__version__}"},
@@ -148,6 +152,8 @@ def main() -> int:
     ap.add_argument("--data-only", action="store_true", help="stop after the data stage")
     ap.add_argument("--hours", type=float, default=None,
                     help="end this sitting after this much training (checkpointed; the same command continues)")
+    ap.add_argument("--export-unfinished", action="store_true",
+                    help="export the last checkpoint now, before the last step (its header says how far it got)")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     state = _state(args.out)
@@ -159,18 +165,22 @@ def main() -> int:
     data = prepare_data(args.out, args.logs_per_rig, args.frames, args.seed, args.workers)
     if args.data_only:
         return 0
-    step, wall = train(args.out, args.steps, args.seed, args.hours)
-    state["sittings"].append({"ended": time.strftime("%Y-%m-%d %H:%M"), "step": step, "wall_s": round(wall)})
-    _save_state(args.out, state)
-    print(f"[train] step {step} of {args.steps} ({wall / 60:.0f} min this sitting, "
-          f"{sum(s['wall_s'] for s in state['sittings']) / 3600:.2f} h in all)", flush=True)
-    if step < args.steps:
-        print("[train] not finished: run the same command again to continue", flush=True)
-        return 0
+    if not args.export_unfinished:
+        step, wall = train(args.out, args.steps, args.seed, args.hours)
+        state["sittings"].append({"ended": time.strftime("%Y-%m-%d %H:%M"), "step": step, "wall_s": round(wall)})
+        _save_state(args.out, state)
+        print(f"[train] step {step} of {args.steps} ({wall / 60:.0f} min this sitting, "
+              f"{sum(s['wall_s'] for s in state['sittings']) / 3600:.2f} h in all)", flush=True)
+        if step < args.steps:
+            print("[train] not finished: run the same command again to continue", flush=True)
+            return 0
     import deltaflow
     from deltaflow.train.run import last_checkpoint
 
-    model = deltaflow.load(last_checkpoint(run_config(args.out, args.steps, args.seed)), device="cpu")
+    ckpt = last_checkpoint(run_config(args.out, args.steps, args.seed))
+    if not ckpt.is_file():
+        ap.error(f"no checkpoint under {args.out} to export yet")
+    model = deltaflow.load(ckpt, device="cpu")
     scores = heldout_scores(model, args.out)
     path = export(args.out, args.steps, args.seed, args.export, data, state, scores)
     print(f"[export] {path} ({path.stat().st_size / 2**20:.1f} MiB)", flush=True)

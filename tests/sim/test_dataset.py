@@ -84,7 +84,7 @@ def test_bad_arguments_are_clear_errors(tmp_path):
         simulate_dataset(tmp_path, 1, 1, progress=False)
     with pytest.raises(ValueError, match="num_logs must be ≥ 1"):
         simulate_dataset(tmp_path, 0, 5, progress=False)
-    with pytest.raises(ValueError, match="unknown simulation preset 'nope'; available: av2, hdl64, tiny"):
+    with pytest.raises(ValueError, match="unknown simulation preset 'nope'; available: av2, hdl64, os128, tiny, vlp16, waymo"):
         simulate_dataset(tmp_path, 1, 2, preset="nope", progress=False)
     (tmp_path / "file").write_text("x")
     with pytest.raises(ValueError, match="not a directory"):
