@@ -273,7 +273,7 @@ def _mask_mode(data, logs: FrameIndex, entries: list[tuple[int, int]], mask: str
 def _save_state(path: Path, evaluator: SceneFlowEvaluator, done: list[str], settings: dict) -> None:
     write_bytes(path, pickle.dumps({"settings": settings, "done": list(done), "threeway": evaluator.threeway,
                                     "bucketed": evaluator.bucketed, "moving": evaluator.moving,
-                                    "num_frames": evaluator.num_frames}))
+                                    "rangewise": evaluator.rangewise, "num_frames": evaluator.num_frames}))
 
 
 def _load_state(path: Path, evaluator: SceneFlowEvaluator, settings: dict) -> set[str]:
@@ -284,6 +284,7 @@ def _load_state(path: Path, evaluator: SceneFlowEvaluator, settings: dict) -> se
         saved, done = state["settings"], set(state["done"])
         threeway, bucketed, num_frames = state["threeway"], state["bucketed"], int(state["num_frames"])
         moving = state.get("moving") or MovingAccumulator()   # states of runs before the moving figures
+        rangewise = state["rangewise"]   # a state of a run before the range-wise figures cannot resume them
     except (OSError, EOFError, pickle.UnpicklingError, KeyError, TypeError, AttributeError, ValueError) as err:
         raise ValueError(f"{path}: unreadable evaluation state ({type(err).__name__}: {err}); "
                          f"delete it or pass --restart") from None
@@ -292,6 +293,7 @@ def _load_state(path: Path, evaluator: SceneFlowEvaluator, settings: dict) -> se
         raise ValueError(f"{path}: saved evaluation state has other settings {json.dumps(diff, default=str)}; "
                          f"delete it or pass the same options")
     evaluator.threeway, evaluator.bucketed, evaluator.moving, evaluator.num_frames = threeway, bucketed, moving, num_frames
+    evaluator.rangewise = rangewise
     return done
 
 

@@ -1,4 +1,5 @@
-"""``SceneFlowEvaluator``: one accumulator for the official AV2 three-way and bucket-normalized EPE.
+"""``SceneFlowEvaluator``: one accumulator for the official AV2 three-way and bucket-normalized EPE, and
+SSF's range-wise EPE.
 
 >>> ev = SceneFlowEvaluator()
 >>> ev.add_frame(points, pred_flow, gt_flow, ego_motion, category, is_valid, mask=None)
@@ -14,6 +15,8 @@ Which points each metric scores (matching the official tools, see threeway.py an
 - three-way: ``mask ∧ is_valid``, all distances; "Close" (L∞ ≤ 35 m, sweep t frame) is only a breakdown.
 - bucketed: ``mask ∧ is_valid ∧ category in a meta-class ∧ L∞ of the xy of the point in the ego
   frame of sweep t+1 < 35 m``.
+- range-wise (SSF): ``mask ∧ is_valid`` at every distance, bucketed by the L2 distance of the point in
+  the ego frame of sweep t (rangewise.py).
 - moving (only for frames given ``gt_moving``, real scans whose moving points have no flow label):
   moving-object IoU over ``mask ∧ (is_valid ∨ gt_moving)`` and static EPE over ``mask ∧ is_valid ∧
   ¬gt_moving`` (moving.py).
@@ -28,8 +31,10 @@ from deltaflow.categories import NUM_CATEGORIES, meta_class_lookup
 from deltaflow.geometry import check_rigid
 from deltaflow.metrics.bucketed import DISTANCE_THRESHOLD_M, BucketedAccumulator
 from deltaflow.metrics.moving import MovingAccumulator
+from deltaflow.metrics.rangewise import RangewiseAccumulator
 from deltaflow.metrics.threeway import CLOSE_DISTANCE_M, DYNAMIC_THRESHOLD_M, ThreeWayAccumulator
 
+METRICS = ("threeway", "bucketed", "rangewise")
 FlowConvention = Literal["with_ego", "ego_removed"]
 Protocol = Literal["official", "reference"]
 
@@ -46,16 +51,16 @@ class SceneFlowEvaluator:
             for the bucketed figures), to compare with numbers that codebase prints.
         threeway_float16: round the total flows to float16 before the three-way figures, as the
             av2 annotation and submission files store them (the leaderboard's exact arithmetic).
-        metrics: which figures to accumulate, ("threeway", "bucketed") by default; e.g.
-            ("bucketed",) for a validation loop that only needs the 2024 figures.
+        metrics: which figures to accumulate, all of ("threeway", "bucketed", "rangewise") by default;
+            e.g. ("bucketed",) for a validation loop that only needs the 2024 figures.
     """
 
     def __init__(self, flow_convention: FlowConvention = "with_ego", protocol: Protocol = "official",
-                 threeway_float16: bool = False, metrics: tuple[str, ...] = ("threeway", "bucketed")):
-        unknown = set(metrics) - {"threeway", "bucketed"}
+                 threeway_float16: bool = False, metrics: tuple[str, ...] = METRICS):
+        unknown = set(metrics) - set(METRICS)
         if unknown or not metrics:
-            raise ValueError(f"metrics must be a non-empty subset of ('threeway', 'bucketed'), got {metrics!r}")
-        self.metrics = tuple(m for m in ("threeway", "bucketed") if m in metrics)
+            raise ValueError(f"metrics must be a non-empty subset of {METRICS}, got {metrics!r}")
+        self.metrics = tuple(m for m in METRICS if m in metrics)
         if flow_convention not in ("with_ego", "ego_removed"):
             raise ValueError(f"flow_convention must be 'with_ego' or 'ego_removed', got {flow_convention!r}")
         if protocol not in ("official", "reference"):
@@ -66,6 +71,7 @@ class SceneFlowEvaluator:
         self.threeway = ThreeWayAccumulator()
         self.bucketed = BucketedAccumulator()
         self.moving = MovingAccumulator()
+        self.rangewise = RangewiseAccumulator()
         self._meta = meta_class_lookup(ungrouped=None)   # ungrouped categories → -1, dropped
         self.num_frames = 0
 
@@ -140,6 +146,21 @@ class SceneFlowEvaluator:
                     epe = _norm(pred_res - gt_res)
                 self.bucketed.add_errors(epe[keep], gt_speed[keep], meta[keep],
                                          background_static=self.protocol == "reference")
+            if "rangewise" in self.metrics:
+                self.rangewise.add_errors(_norm(pred_res - gt_res) if self.threeway_float16 else epe, gt_speed,
+                                          _norm(p))
+        elif "rangewise" in self.metrics:
+            pred_res, gt_res = _gather(pred, idx), _gather(gt, idx)
+            if with_ego:
+                ego = _apply(R - np.eye(3), t, p)
+                pred_res -= ego
+                gt_res -= ego
+            gt_speed = _norm(gt_res)
+            epe = _norm(pred_res - gt_res)
+            self.rangewise.add_errors(epe, gt_speed, _norm(p))
+            if keep is not None:
+                self.bucketed.add_errors(epe[keep], gt_speed[keep], meta[keep],
+                                         background_static=self.protocol == "reference")
         elif keep is not None:
             # Bucketed only: gather just the points it scores.
             pred_b, gt_b = _gather(pred, idx[keep]), _gather(gt, idx[keep])
@@ -186,12 +207,14 @@ class SceneFlowEvaluator:
         self.threeway.merge(other.threeway)
         self.bucketed.merge(other.bucketed)
         self.moving.merge(other.moving)
+        self.rangewise.merge(other.rangewise)
         self.num_frames += other.num_frames
         return self
 
     def compute(self) -> dict:
         """Plain dict: "threeway" {FD, FS, BS, mean, IoU}, "bucketed" {"dynamic", "static", …},
-        "av2" (every av2 results_to_dict figure by its av2 name), "bucketed_table", settings.
+        "av2" (every av2 results_to_dict figure by its av2 name), "bucketed_table", "rangewise"
+        {"Static", "Dynamic": {bucket, "Mean"}, counts}, settings.
         NaN where a class or subset is empty, as the official tools report it; a ValueError when no
         frame was added (all-NaN figures would look like a result)."""
         if self.num_frames == 0:
@@ -203,6 +226,8 @@ class SceneFlowEvaluator:
             res.update(threeway=self.threeway.summary(self.protocol), av2=self.threeway.av2_results())
         if "bucketed" in self.metrics:
             res.update(bucketed=self.bucketed.summary(), bucketed_table=self.bucketed.table())
+        if "rangewise" in self.metrics:
+            res.update(rangewise=self.rangewise.summary())
         if self.moving.frames:
             res.update(moving=self.moving.summary())
         return res

@@ -45,12 +45,25 @@ def format_tables(res: dict, per_bucket: bool = True, frame_rate_hz: float = 10.
     out.append("\nThree-way EPE (AV2 2023; m)")
     out.append(_table(["Three-way", "FD", "FS", "BS", "Dynamic IoU"],
                       [[_fmt(tw["mean"]), _fmt(tw["FD"]), _fmt(tw["FS"]), _fmt(tw["BS"]), _fmt(tw["IoU"])]]))
+    if res.get("rangewise"):
+        out.append("\n" + format_rangewise(res["rangewise"]))
     if res.get("moving"):
         out.append("\n" + format_moving(res["moving"], frame_rate_hz))
     if per_bucket:
         out.append(f"\nPer speed bucket (m/s at {frame_rate_hz:g} Hz): normalized EPE (count)")
         out.append(format_bucket_table(res["bucketed_table"], frame_rate_hz))
     return "\n".join(out)
+
+
+def format_rangewise(r: dict) -> str:
+    """SSF's range-wise EPE: one row per motion, one column per distance bucket, then the point counts."""
+    buckets = r["buckets"]
+    rows = [[m, _fmt(r[m]["Mean"]), *(_fmt(r[m][b]) for b in buckets)] for m in ("Static", "Dynamic")]
+    rows.append(["points", "", *(f"{r['count']['Static'][b]}/{r['count']['Dynamic'][b]}" for b in buckets)])
+    return "\n".join([
+        f"Range-wise EPE (SSF; m; L2 distance from the sensor; dynamic: GT speed >= {r['dynamic_speed_m_s']:g} m/s "
+        f"without ego motion; points static/dynamic)",
+        _table(["", "Mean", *(f"{b} m" for b in buckets)], rows)])
 
 
 def format_moving(m: dict, frame_rate_hz: float = 10.0) -> str:
@@ -95,7 +108,8 @@ def write_json(res: dict, path: str | Path, extra: dict | None = None) -> Path:
 
 
 def csv_rows(res: dict) -> list[dict]:
-    """Long-form rows: metric, class, bucket bounds (m/frame), value, count."""
+    """Long-form rows: metric, class, bucket bounds (speed buckets: m/frame; range-wise: m of distance), value,
+    count."""
     rows = []
     for k in ("FD", "FS", "BS", "mean", "IoU"):
         rows.append(dict(metric="threeway", cls=k, bucket_low="", bucket_high="", value=res["threeway"][k], count=""))
@@ -105,6 +119,15 @@ def csv_rows(res: dict) -> list[dict]:
     for k in ("IoU", "precision", "recall", "static_EPE"):
         if res.get("moving"):
             rows.append(dict(metric="moving", cls=k, bucket_low="", bucket_high="", value=res["moving"][k], count=""))
+    if res.get("rangewise"):
+        r = res["rangewise"]
+        for motion in ("Static", "Dynamic"):
+            for b in r["buckets"]:
+                lo, hi = b.split("-")
+                rows.append(dict(metric=f"rangewise_{motion.lower()}", cls="", bucket_low=float(lo),
+                                 bucket_high=float(hi), value=r[motion][b], count=r["count"][motion][b]))
+            rows.append(dict(metric=f"rangewise_{motion.lower()}", cls="Mean", bucket_low="", bucket_high="",
+                             value=r[motion]["Mean"], count=""))
     t = res["bucketed_table"]
     for i, cls in enumerate(t["classes"]):
         for j in range(len(t["bucket_edges"]) - 1):

@@ -38,6 +38,7 @@ def test_eval_stored_predictions_matches_official(log_dir, tmp_path, capsys):
     assert main(["eval", str(data), "--predictions", "pred", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "Bucket-normalized EPE" in printed and "Three-way EPE" in printed and "Per speed bucket" in printed
+    assert "Range-wise EPE (SSF" in printed
     res = json.loads((out / "eval.json").read_text())
     assert res["num_frames"] == len(EVAL_POSITIONS) and res["mask_kinds"] == ["eval_mask"]
 
