@@ -3,8 +3,9 @@
 SSF (Khoche et al., 2025) scores long-range scene flow by how far a point is from the sensor, so that a
 method's error beyond the 35 m of the AV2 metrics shows. The definition, as the reference writes it:
 
-- points: every scored point (``mask ∧ is_valid``; the reference passes the non-ground points), at
-  **every distance**: there is no 35 m cut here;
+- points: every scored point (``mask ∧ is_valid``), at **every distance**: there is no 35 m cut here (the
+  reference's evaluation run passes every point whose flow is valid, with no eval mask: ``deltaflow eval
+  --mask all``; its validation during training passes the non-ground points in the grid);
 - distance = the L2 norm of the point's x, y, z in the ego frame of sweep t;
 - flows are residual (ego motion removed from prediction and ground truth alike);
 - a point is **dynamic** when its ground-truth residual speed is ≥ 1.4 m/s (a walking pedestrian),
