@@ -1,6 +1,6 @@
 """``deltaflow validate-submission``: check a leaderboard archive before uploading it.
 
-    deltaflow validate-submission out.zip [DATA] [--format v1|v2]
+    deltaflow validate-submission out.zip [DATA] [--format v1|v2|v3]
 
 Names, columns and dtypes always; with DATA (the logs it was made from) also that every log and
 sweep is there with the right number of rows. Exit status 0 when valid, 1 with one line per problem.
@@ -35,7 +35,8 @@ def register(sub) -> None:
     p.add_argument("archive", type=Path, metavar="ZIP", help="the archive to check (from `deltaflow submit`)")
     p.add_argument("data", nargs="?", type=Path, default=None, metavar="DATA",
                    help="folder of the preprocessed .h5 logs it was made from: also check files and row counts")
-    p.add_argument("--format", choices=("v1", "v2"), default="v2", help="archive format (default: v2, AV2 2024)")
+    p.add_argument("--format", choices=("v1", "v2", "v3"), default="v2",
+                   help="archive format (default: v2, AV2 2024; v3: leaderboard v3)")
     p.set_defaults(func=run)
 
 

@@ -46,7 +46,7 @@ log = logging.getLogger(__name__)
 SAVE_EVERY = 50
 INDEX_KINDS = ("eval", "flow")
 FLOW_CONVENTIONS = ("with_ego", "ego_removed")
-VERSIONS = ("v1", "v2")
+VERSIONS = ("v1", "v2", "v3")
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -305,12 +305,13 @@ def write_submission(data: str | Path, path: str | Path, version: str = "v2", *,
     """Write the leaderboard archive ``path`` (.zip) of every log of ``data`` and validate it.
 
     ``version``: ``v2`` (AV2 2024: every 5th sweep, all points, ego-removed float16 flow; needs
-    ``supervised``: whether the method uses AV2 labels) or ``v1`` (AV2 2023 three-way: eval-mask
+    ``supervised``: whether the method uses AV2 labels), ``v3`` (leaderboard v3: the eval sweeps named by
+    timestamp, all points, ego-removed float16 flow, no metadata) or ``v1`` (AV2 2023 three-way: eval-mask
     points of the eval-mask sweeps, total flow). Labels are not needed. The archive appears only
     complete and validated; on any error there is none (an earlier one at ``path`` is kept).
     Returns the :class:`ValidationReport`.
     """
-    from deltaflow.metrics.leaderboard import V2_EVERY, SubmissionV1Writer, SubmissionV2Writer
+    from deltaflow.metrics.leaderboard import V2_EVERY, SubmissionV1Writer, SubmissionV2Writer, SubmissionV3Writer
 
     _choice(version, VERSIONS, "format")
     _check_source(predictions, model)
@@ -329,6 +330,10 @@ def write_submission(data: str | Path, path: str | Path, version: str = "v2", *,
         entries = select_entries(logs, "all", positions=lambda i: i % V2_EVERY == 0)
         if not entries:
             raise ValueError(f"{data}: no sweep with a next sweep: every log has a single sweep")
+    elif version == "v3":
+        entries = select_entries(logs, "eval")
+        if not entries:
+            raise ValueError(f"{data}: no eval sweep with a next sweep: every log has a single sweep")
     else:
         entries = [(li, fi) for li, fi in select_entries(logs, "all") if logs.logs[li].has_eval_mask[fi]]
         if not entries:
@@ -339,10 +344,11 @@ def write_submission(data: str | Path, path: str | Path, version: str = "v2", *,
     prepare_parent(path)   # an existing folder at the path, or a file in its way, fails here
     loaded = _resolve_model(model)
 
-    writer = SubmissionV2Writer(path, is_supervised=supervised) if version == "v2" else SubmissionV1Writer(path)
+    writer = {"v1": lambda: SubmissionV1Writer(path), "v3": lambda: SubmissionV3Writer(path),
+              "v2": lambda: SubmissionV2Writer(path, is_supervised=supervised)}[version]()
     with writer:
         frames = iter_frames(logs, entries, predictions=predictions, model=loaded, flow_convention=flow_convention,
-                             mask_mode="all" if version == "v2" else "eval_mask", need_labels=False)
+                             mask_mode="eval_mask" if version == "v1" else "all", need_labels=False)
         for f in _progress(frames, len(entries), f"submission {version}", progress):
             _add_to_archive(writer, f, version)
     report = check_submission(path, version, expected=expected_submission_rows(logs, version))
@@ -361,6 +367,8 @@ def _add_to_archive(writer, f, version: str) -> None:
         raise ValueError(f"{f.frame_id}: prediction has NaN/Inf values")
     if version == "v2":
         writer.add(f.log_id, f.position, pred - ego)
+    elif version == "v3":
+        writer.add(f.log_id, f.timestamp, pred - ego)
     else:
         residual = pred[f.mask] - ego[f.mask]
         writer.add(f.log_id, f.timestamp, pred[f.mask], np.linalg.norm(residual, axis=1) >= 0.05)
@@ -389,7 +397,9 @@ def check_submission(path: str | Path, version: str = "v2", data: str | Path | N
     if expected is None and data is not None:
         expected = expected_submission_rows(open_logs(data), version)
     report = validate_submission(path, version, expected)
-    other = "v1" if version == "v2" else "v2"
-    if not report.ok and validate_submission(path, other).ok:
-        report.problems.append(f"this looks like a {other} archive: check it with --format {other}")
+    if not report.ok:
+        for other in VERSIONS:
+            if other != version and validate_submission(path, other).ok:
+                report.problems.append(f"this looks like a {other} archive: check it with --format {other}")
+                break
     return report

@@ -7,6 +7,11 @@
   one row per point of the sweep (all points, ground included: the server applies its own masks)
   and the columns ``is_valid`` (bool) and ``flow_tx_m, flow_ty_m, flow_tz_m`` (float16) holding
   the flow WITHOUT ego motion, in the ego frame of that sweep, metres per frame.
+- **v3** (sceneflow.argoverse.org, April 2026; OpenSceneFlow's ``zip_res(..., leaderboard_version=3)`` and
+  ``write_output_file(..., leaderboard_version=3)``): no metadata file; per log ``<timestamp_ns>.feather``
+  for every eval sweep (the sweeps the reference's test index holds: those with the official eval mask,
+  else every 5th), named by the sweep's own timestamp; one row per point of the sweep (all points) and
+  exactly the columns ``flow_tx_m, flow_ty_m, flow_tz_m`` (float16), the flow WITHOUT ego motion, as in v2.
 - **v1** (2023 challenge, three-way EPE; av2 ``make_submission_archive``): per log,
   ``<timestamp_ns>.feather`` for every sweep of the official mask archive, one row per MASKED
   point, exactly the columns ``flow_tx_m, flow_ty_m, flow_tz_m`` (float16, flow INCLUDING ego
@@ -38,6 +43,7 @@ V2_METADATA = "metadata.json"
 V2_SUPERVISED_KEY = "Is Supervised?"
 V2_COLUMNS = ("is_valid",) + FLOW_COLUMNS
 V1_COLUMNS = FLOW_COLUMNS + ("is_dynamic",)
+V3_COLUMNS = FLOW_COLUMNS
 _V2_NAME = re.compile(r"^([^/]+)/(\d{10})\.feather$")
 _V1_NAME = re.compile(r"^([^/]+)/(\d+)\.feather$")
 
@@ -137,6 +143,14 @@ class SubmissionV1Writer(_ZipWriter):
         self._write(f"{log_id}/{int(timestamp_ns)}.feather", _feather_bytes({**cols, "is_dynamic": dyn}))
 
 
+class SubmissionV3Writer(_ZipWriter):
+    """Leaderboard v3 archive. ``add(log_id, timestamp_ns, flow_ego_removed)`` per eval sweep, all points."""
+
+    def add(self, log_id: str, timestamp_ns: int, flow_ego_removed: np.ndarray) -> None:
+        what = f"{log_id}/{timestamp_ns}"
+        self._write(f"{log_id}/{int(timestamp_ns)}.feather", _feather_bytes(_flow_columns(flow_ego_removed, what)))
+
+
 # ----------------------------------------------------------------------------- validation
 
 @dataclass
@@ -166,11 +180,12 @@ def validate_submission(path: str | Path, version: str,
     ``expected``: per log id, ``{key: number of rows}``. For v2 the keys are the positions of ALL
     sweeps with flow in the log (0 … n−1; the archive must hold every 5th of them) and the rows are
     the sweeps' point counts; for v1 the keys are the eval timestamps and the rows the number of
-    masked points. Without ``expected`` only names, columns, dtypes and v2 file spacing are checked.
+    masked points; for v3 the eval timestamps and the sweeps' point counts. Without ``expected`` only
+    names, columns, dtypes and v2 file spacing are checked.
     """
     path = Path(path)
-    if version not in ("v1", "v2"):
-        raise ValueError(f"version must be 'v1' or 'v2', got {version!r}")
+    if version not in ("v1", "v2", "v3"):
+        raise ValueError(f"version must be 'v1', 'v2' or 'v3', got {version!r}")
     problems: list[str] = []
     files: dict[str, dict[int, int]] = {}
     num_rows = 0
@@ -192,9 +207,11 @@ def validate_submission(path: str | Path, version: str,
                     problems.append(f"{V2_METADATA} is not JSON: {err}")
                 except (zipfile.BadZipFile, zlib.error, EOFError) as err:   # a corrupt member
                     problems.append(f"{V2_METADATA}: unreadable ({err})")
-        pattern, columns = (_V2_NAME, V2_COLUMNS) if version == "v2" else (_V1_NAME, V1_COLUMNS)
+        elif version == "v3" and V2_METADATA in names:
+            problems.append(f"{V2_METADATA}: a v3 archive has no metadata file (that is v2's)")
+        pattern, columns = {"v1": (_V1_NAME, V1_COLUMNS), "v2": (_V2_NAME, V2_COLUMNS), "v3": (_V1_NAME, V3_COLUMNS)}[version]
         for name in names:
-            if version == "v2" and name == V2_METADATA:
+            if name == V2_METADATA and version != "v1":   # checked (v2) or reported (v3) above
                 continue
             m = pattern.match(name)
             if m is None:

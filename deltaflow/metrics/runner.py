@@ -150,18 +150,23 @@ def iter_frames(index: FrameIndex, entries: list[tuple[int, int]], predictions: 
 
 def expected_submission_rows(index: FrameIndex, version: str) -> dict[str, dict[int, int]]:
     """What ``validate_submission`` should find, read from the logs: v2 per log {position: points}
-    for every sweep with a successor; v1 per log {timestamp: masked points} for eval-mask frames.
+    for every sweep with a successor; v1 per log {timestamp: masked points} for eval-mask frames; v3
+    per log {timestamp: points} for the eval frames (``eval_positions``) with a successor.
 
     Point counts come from the HDF5 dataset shapes (h5py directly: LogReader reads whole arrays),
     so checking a test split does not read its points."""
     out: dict[str, dict[int, int]] = {}
     for lf in index.logs:
         rows = {}
+        eval_positions = set(lf.eval_positions)
         with h5py.File(lf.path, "r") as h5:
             for pos, ts in enumerate(lf.timestamps[:-1]):
                 group = h5[str(ts)]
                 if version == "v2":
                     rows[pos] = int(group[schema.LIDAR].shape[0])
+                elif version == "v3":
+                    if pos in eval_positions:
+                        rows[ts] = int(group[schema.LIDAR].shape[0])
                 elif schema.EVAL_MASK in group:
                     rows[ts] = int(np.count_nonzero(group[schema.EVAL_MASK][()]))
         if rows:
