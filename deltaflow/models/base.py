@@ -10,6 +10,7 @@ from torch import nn
 from deltaflow.data.batch import FlowPrediction, Frames, offsets_from_counts
 from deltaflow.geometry import check_rigid
 from deltaflow.models.blocks.residual_flow import EgoCompensation
+from deltaflow.models.config import exact_frames_words
 from deltaflow.ops.threads import forward_threads
 
 
@@ -40,8 +41,8 @@ class SceneFlowModel(nn.Module):
 
     def __call__(self, frames: Frames, *args, **kwargs):
         if frames.num_frames != self.num_frames:
-            exactly = (f"; {self.config.name} takes exactly 2 (P_t−1, P_t)"
-                       if getattr(self.config, "two_frame", False) else "")
+            exact = getattr(self.config, "exact_num_frames", None)
+            exactly = f"; {self.config.name} is a {exact_frames_words(exact)}" if exact else ""
             raise ValueError(f"batch has {frames.num_frames} frames, model expects num_frames={self.num_frames}"
                              f"{exactly}")
         # The thread policy (deltaflow/ops/threads.py): on the CPU, a forward runs on the cores that
@@ -68,7 +69,8 @@ class SceneFlowModel(nn.Module):
         bool (ground points get ego flow only). Points with NaN/Inf coordinates are left out of the
         network; their output rows are NaN and a warning reports how many were dropped per frame.
         """
-        batch = frames_from_numpy(frames, poses, ground_masks, self.num_frames)
+        batch = frames_from_numpy(frames, poses, ground_masks, self.num_frames,
+                                  exact=getattr(self.config, "exact_num_frames", None) is not None)
         was_training = self.training
         self.eval()
         try:
@@ -88,8 +90,9 @@ def nan_where_not_finite(flow: np.ndarray, points) -> np.ndarray:
     return flow
 
 
-def frames_from_numpy(frames, poses, ground_masks, num_frames: int) -> Frames:
-    """Validate one sample given as numpy lists and build a batch of one."""
+def frames_from_numpy(frames, poses, ground_masks, num_frames: int, exact: bool = False) -> Frames:
+    """Validate one sample given as numpy lists and build a batch of one (``exact``: the model takes this
+    number of frames and no other, so loading it with another is no advice)."""
     if not isinstance(frames, (list, tuple)) or not isinstance(poses, (list, tuple, np.ndarray)):
         raise TypeError("frames and poses must be lists (oldest → newest)")
     if len(frames) != len(poses):
@@ -97,8 +100,9 @@ def frames_from_numpy(frames, poses, ground_masks, num_frames: int) -> Frames:
     if len(frames) != num_frames:
         hint = ("duplicate the oldest frame (and its pose) to pad a short history, as the training data does"
                 if len(frames) < num_frames else f"pass only the last {num_frames} frames")
+        other = "" if exact else f", or load the model with num_frames={len(frames)}"
         raise ValueError(f"the model takes num_frames={num_frames} frames (oldest → newest, P_t last), got "
-                         f"{len(frames)}: {hint}, or load the model with num_frames={len(frames)}")
+                         f"{len(frames)}: {hint}{other}")
     if ground_masks is not None and len(ground_masks) != len(frames):
         raise ValueError(f"got {len(ground_masks)} ground masks for {len(frames)} frames")
     pts, gms, mats = [], [], []

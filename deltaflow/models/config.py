@@ -1,7 +1,7 @@
 """Configuration shared by the models; each model's own config sits with its network.
 
 ``ModelConfig``: what every model config has, ``num_frames`` (declared and validated here only; a model
-sets its default and whether it is a two-frame method as class variables).
+sets its default and, where it takes no other, its exact number of frames as class variables).
 ``EgoCompensatedConfig``: how a model applies ego motion (every model moves frames into the ego frame of
 P_t). ``GridConfig``: the voxel grid of every voxel-based model.
 """
@@ -21,9 +21,10 @@ class ModelConfig(StrictModel):
 
     num_frames: int = Field(description="frames the model takes, oldest → newest (P_t last); ≥ 2, the model's "
                                         "default when left out")
-    # A model's default number of frames, and whether it takes exactly P_t−1 and P_t.
+    # A model's default number of frames, and the one number it takes where it has no choice (2: exactly
+    # P_t−1 and P_t; DeFlow++: 3).
     default_num_frames: ClassVar[int] = 2
-    two_frame: ClassVar[bool] = False
+    exact_num_frames: ClassVar[int | None] = None
 
     @model_validator(mode="before")
     @classmethod
@@ -34,12 +35,21 @@ class ModelConfig(StrictModel):
 
     @model_validator(mode="after")
     def _check_num_frames(self):
-        if self.two_frame and self.num_frames != 2:
-            raise ValueError(f"{getattr(self, 'name', 'this model')} is a two-frame method (P_t−1, P_t): num_frames "
-                             f"must be 2, got {self.num_frames}; use deltaflow or flow4d for longer histories")
+        exact = self.exact_num_frames
+        if exact is not None and self.num_frames != exact:
+            raise ValueError(f"{getattr(self, 'name', 'this model')} is a {exact_frames_words(exact)}: "
+                             f"num_frames must be {exact}, got {self.num_frames}; use deltaflow or flow4d for "
+                             f"other histories")
         if self.num_frames < 2:
             raise ValueError(f"num_frames must be ≥ 2 (P_t−1 and P_t), got {self.num_frames}")
         return self
+
+
+def exact_frames_words(n: int) -> str:
+    """'two-frame method (P_t−1, P_t)', 'three-frame method (P_t−2, P_t−1, P_t)', …"""
+    names = ", ".join(f"P_t−{k}" for k in range(n - 1, 0, -1)) + ", P_t"
+    word = {2: "two", 3: "three"}.get(n, str(n))
+    return f"{word}-frame method ({names})"
 
 
 class EgoCompensatedConfig(ModelConfig):

@@ -18,6 +18,7 @@ from typing import Any, Callable
 
 from deltaflow.models.config import GridConfig
 from deltaflow.models.networks.deflow import DeFlowConfig
+from deltaflow.models.networks.deflowpp import DeFlowPPConfig
 from deltaflow.models.networks.deltaflow import UNET_DOWNSAMPLE
 from deltaflow.models.networks.fastflow3d import FastFlow3DConfig
 
@@ -165,11 +166,25 @@ def deflow_from_reference(target: dict, cfg: dict, quirks: list[str]) -> dict:
             "num_iters": int(target.get("num_iters", 4))}
 
 
+def deflowpp_from_reference(target: dict, cfg: dict, quirks: list[str]) -> dict:
+    """``src.models.DeFlowPP`` (SeFlow++'s network; three frames, GRU head only)."""
+    option = target.get("decoder_option", "gru")
+    if option != "gru":
+        raise ValueError(f"reference DeFlowPP decoder_option {option!r}: only 'gru' runs in the reference (its "
+                         f"'linear' builds the two-frame head and fails), and only it is supported")
+    n = int(target.get("num_frames", 3))
+    if n != 3:
+        raise ValueError(f"reference DeFlowPP num_frames {n}: the model takes exactly 3 frames (it asserts it)")
+    return {"name": "deflowpp", **pillar_grid_fields(DeFlowPPConfig, target, cfg, quirks),
+            "num_iters": int(target.get("num_iters", 2)), "num_frames": 3}
+
+
 # The reference's model name (``cfg.model.name``, lower case) → its translator.
 TRANSLATORS: dict[str, Callable[[dict, dict, list[str]], dict]] = {
     "deltaflow": deltaflow_from_reference,
     "flow4d": flow4d_from_reference,
     "deflow": deflow_from_reference,
+    "deflowpp": deflowpp_from_reference,
     "fastflow3d": fastflow3d_from_reference,
 }
 

@@ -164,7 +164,7 @@ def test_forward_rejects_more_frames():
     model = DeFlow(DeFlowConfig(point_cloud_range=SMALL_RANGE)).eval()
     frames, poses, grounds = make_pair()
     batch = frames_from_numpy(frames[:1] + frames, poses[:1] + poses, None, 3)
-    with pytest.raises(ValueError, match="exactly 2"):
+    with pytest.raises(ValueError, match="deflow is a two-frame method"):
         model(batch)
 
 

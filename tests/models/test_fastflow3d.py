@@ -33,8 +33,10 @@ def test_unet_output_shape_and_input_check():
     with torch.no_grad():
         out = unet(torch.randn(2, 32, 64, 48), torch.randn(2, 32, 64, 48))
     assert out.shape == (2, 64, 64, 48)
-    with pytest.raises(ValueError, match=r"P_t pseudo-image must be \(B, 32, H, W\)"):
+    with pytest.raises(ValueError, match=r"pseudo-image 1 \(oldest first\) must be \(B, 32, H, W\)"):
         unet(torch.randn(1, 32, 16, 16), torch.randn(1, 16, 16, 16))
+    with pytest.raises(ValueError, match="fuses 2 pseudo-images, got 3"):
+        unet(*(torch.randn(1, 32, 16, 16) for _ in range(3)))
 
 
 def test_shapes_roles_and_batching():

@@ -24,6 +24,7 @@ FIXTURES = {
     "deltaflow_lb_small_5f": ("DeltaFlow", "deltaflow", ["512×512×40", "z not divisible by 16"]),
     "flow4d_5f": ("Flow4D", "flow4d", []),
     "deflow_2f": ("DeFlow", "deflow", ["[512, 512, 1]", "three-entry form"]),
+    "deflowpp_3f": ("DeFlowPP", "deflowpp", ["[512, 512, 1]", "three-entry form"]),
 }
 
 
@@ -96,20 +97,40 @@ def test_reference_mode_equals_the_reference_on_every_point(fx):
     exp = fx.expected
     with torch.no_grad():
         out = model(frames_from_numpy(fx.frames, fx.poses, None, len(fx.frames)))
-    # The reference's own ego compensation, bit for bit: history frames and ego flow.
-    moved = EgoCompensation(frames_from_numpy(fx.frames, fx.poses, None, len(fx.frames)), "reference").points
+    # The reference's own ego compensation, bit for bit: history frames and ego flow. Our reference mode
+    # spells out the rounding of a fusing float32 GEMM (MKL on Intel, where the fixtures were made);
+    # deflowpp_3f was made where the GEMM does not fuse: its frames are the plain float32 product of the
+    # same float32 transform, bit for bit, and its ego flow is within float32 rounding of ours.
+    batch = frames_from_numpy(fx.frames, fx.poses, None, len(fx.frames))
+    moved = EgoCompensation(batch, "reference").points
+    fused = True
     for i, m in enumerate(fx.moved):
         if m is not None:
-            assert np.array_equal(moved[i].numpy(), m), f"moved_frame{i}"
-    if all(m is not None for m in fx.moved):   # the fixtures made with the documented recipe: bit for bit
+            if not np.array_equal(moved[i].numpy(), m):
+                fused = False
+                assert np.array_equal(_unfused_reference_move(fx, i), m), f"moved_frame{i}"
+    if all(m is not None for m in fx.moved) and fused:   # the documented recipe on a fusing BLAS: bit for bit
         assert np.array_equal(out.flow_ego.numpy(), exp["ego_flow"])
-    else:                                       # the first fixture: float32 rounding of another BLAS kernel
+    else:                                       # float32 rounding of another BLAS kernel
         assert np.abs(out.flow_ego.numpy() - exp["ego_flow"]).max() < 1e-5
     flow = model.predict(fx.frames, fx.poses)
     assert flow.shape == exp["total_flow"].shape
     err = np.abs(flow - exp["total_flow"]).max(axis=1)
     assert err.max() <= TOL, f"{int((err > TOL).sum())} points over {TOL} m (max {err.max():.2e})"
     assert np.array_equal(np.nonzero(out.in_range.numpy())[0], exp["valid_point_index"])
+
+
+def _unfused_reference_move(fx, i: int) -> np.ndarray:
+    """Frame i moved into P_t's frame as the reference writes it (``cal_pose0to1``: the relative pose in float64,
+    rounded to float32; then ``p @ R.T + t`` in float32) on a BLAS whose float32 GEMM does not fuse."""
+    p0, p1 = torch.from_numpy(fx.poses[i]).double(), torch.from_numpy(fx.poses[-1]).double()
+    inv = torch.eye(4, dtype=torch.float64)
+    inv[:3, :3] = p1[:3, :3].T
+    inv[:3, 3] = (p1[:3, :3].T * -p1[:3, 3]).sum(axis=1)
+    T = (inv @ p0).float()
+    x, R = torch.from_numpy(fx.frames[i]), T[:3, :3]
+    # each product rounded, summed in order (no fused multiply-add), as a non-fusing GEMM does for k = 3
+    return ((x[:, 0:1] * R[:, 0] + x[:, 1:2] * R[:, 1]) + x[:, 2:3] * R[:, 2] + T[:3, 3]).numpy()
 
 
 def test_float64_default_differs_only_near_voxel_flips(fx):

@@ -1,12 +1,13 @@
-"""Two-frame pillar models (FastFlow3D, DeFlow): shared config, pillar encoder and forward pass.
+"""Pillar models (FastFlow3D, DeFlow: two frames; DeFlow++: three): shared config, pillar encoder and forward.
 
-Both frames are moved into the ego frame of P_t (deltaflow/models/blocks/residual_flow.py, as for ΔFlow);
+Every frame is moved into the ego frame of P_t (deltaflow/models/blocks/residual_flow.py, as for ΔFlow);
 each frame is voxelized with one voxel spanning the whole z range (a pillar) by the shared voxelizer and point-feature net
 (reference ``embedder``: Linear(9→32) → BN → ReLU, pillar feature = mean). Pillar features are
 scattered into the B×C×H×W pseudo-image these methods define (H = y cells, W = x cells, the
-reference's layout) — the only dense tensor — and the shared-weight 2D U-Net processes both. Each
-point of P_{t−1} gathers, at its own pillar only, [its pseudo-image column of P_{t−1} and P_t (64),
-the U-Net output (64)] and its offset from the pillar centre (3); a head predicts the residual flow.
+reference's layout) — the only dense tensor — and the shared-weight 2D U-Net processes them all. Each
+point of P_{t−1} gathers, at its own pillar only, [its pseudo-image column of every frame, oldest first
+(32 per frame), the U-Net output (32 per frame)] and its offset from the pillar centre (3); a head
+predicts the residual flow.
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ class PillarConfig(GridConfig):
     """Grid of a pillar model: defaults = the reference's (0.2 m pillars, ±51.2 m, z [−3, 3] in one cell)."""
 
     min_cells: ClassVar[tuple[int, int, int]] = (2, 2, 1)   # one z cell: the pillar
-    two_frame: ClassVar[bool] = True
+    exact_num_frames: ClassVar[int | None] = 2
 
     voxel_size: tuple[float, float, float] = (0.2, 0.2, 6.0)
     point_cloud_range: tuple[float, float, float, float, float, float] = (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0)
@@ -68,9 +69,9 @@ def gather_pillars(image: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
     return image[coords[:, 0], :, coords[:, 2], coords[:, 1]]
 
 
-class TwoFramePillarModel(SceneFlowModel):
-    """Forward pass shared by FastFlow3D and DeFlow; subclasses set ``self.head`` (a point decoder
-    taking ([before(64), after(64)] per point, offset (3)) → residual (3))."""
+class PillarModel(SceneFlowModel):
+    """Forward pass shared by FastFlow3D, DeFlow and DeFlow++; subclasses set ``self.head`` (a point decoder
+    taking ([before (32 per frame), after (32 per frame)] per point, offset (3)) → residual (3))."""
 
     head: nn.Module
 
@@ -78,25 +79,25 @@ class TwoFramePillarModel(SceneFlowModel):
         super().__init__()
         self.config = config
         self.embedder = PillarEncoder(config)
-        self.backbone = FastFlow3DUNet()
+        self.backbone = FastFlow3DUNet(config.num_frames)
 
     def forward(self, frames: Frames) -> FlowPrediction:
         ego = self.ego_compensation(frames)
         moved = ego.points
-        B = frames.batch_size
+        B, n = frames.batch_size, len(moved)
         images, pc0 = [], None
-        for f in (0, 1):   # f = 0: P_t−1 (in the ego frame of P_t), f = 1: P_t; same encoder weights
+        for f in range(n):   # oldest first, P_t last, all in the ego frame of P_t; same encoder weights
             exclude = None if frames.ground_mask is None else frames.ground_mask[f]
             vox, rows, pfeat, vfeat = self.embedder(moved[f], frames.batch_index(f), exclude)
             images.append(self.embedder.pseudo_image(vox.voxel_coords, vfeat, B))
-            if f == 0:
-                pc0 = (vox, rows, moved[0][rows])
+            if f == n - 2:   # P_t−1: the frame whose flow is predicted
+                pc0 = (vox, rows, moved[f][rows])
         vox0, rows0, points0 = pc0
         if not rows0.numel():
             return ego.prediction(None, None, vox0.num_voxels)
-        after = self.backbone(images[0], images[1])
+        after = self.backbone(*images)
         at = vox0.point_coords
-        before = torch.cat([gather_pillars(images[0], at), gather_pillars(images[1], at)], dim=1)
+        before = torch.cat([gather_pillars(image, at) for image in images], dim=1)
         offsets = points0 - self.pillar_centres(at, points0.dtype)
         residual = self.head(before, gather_pillars(after, at), offsets)
         # num_delta_voxels: the occupied pillars of P_t−1

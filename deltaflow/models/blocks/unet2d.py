@@ -1,9 +1,12 @@
-"""The 2D U-Net of FastFlow3D (Jund et al., RA-L 2021), used with shared weights by FastFlow3D and DeFlow.
+"""The 2D U-Net of FastFlow3D (Jund et al., RA-L 2021), used with shared weights by FastFlow3D, DeFlow and
+DeFlow++.
 
 Each frame's 32-channel pseudo-image goes through the same 3-step encoder (stride-2 3×3 convs at
-64, 128, 256 channels); the decoder fuses the two frames' features step by step, upsampling
-bilinearly (no transposed convs) onto the concatenated skip connections, and ends at 64 channels
-at full resolution. Module names match the reference checkpoints (``backbone.encoder_step_1.0.conv``…).
+64, 128, 256 channels); the decoder fuses the frames' features step by step, upsampling
+bilinearly (no transposed convs) onto the concatenated skip connections, and ends at 32 channels per
+frame at full resolution (64 for two frames; the reference's ``UNetThreeFrame`` is this with three:
+decoder widths 768/384/192/96). Module names match the reference checkpoints
+(``backbone.encoder_step_1.0.conv``…).
 """
 from __future__ import annotations
 
@@ -62,34 +65,40 @@ def _encoder_step(c_in: int, c_out: int, num_convs: int) -> nn.Sequential:
 
 
 class FastFlow3DUNet(nn.Module):
-    """(P_t−1 image, P_t image), each (B, 32, H, W) → (B, 64, H, W)."""
+    """``num_frames`` pseudo-images, each (B, 32, H, W), oldest first → (B, 32·num_frames, H, W)."""
 
     in_channels = 32
-    out_channels = 64
 
-    def __init__(self):
+    def __init__(self, num_frames: int = 2):
         super().__init__()
+        if num_frames < 2:
+            raise ValueError(f"the U-Net fuses at least 2 frames, got {num_frames}")
+        n = self.num_frames = num_frames
+        self.out_channels = 32 * n
         self.encoder_step_1 = _encoder_step(32, 64, 4)
         self.encoder_step_2 = _encoder_step(64, 128, 6)
         self.encoder_step_3 = _encoder_step(128, 256, 6)
-        self.decoder_step1 = UpsampleSkip(512, 256, 256)
-        self.decoder_step2 = UpsampleSkip(256, 128, 128)
-        self.decoder_step3 = UpsampleSkip(128, 64, 64)
-        self.decoder_step4 = nn.Conv2d(64, 64, 3, 1, 1)
+        self.decoder_step1 = UpsampleSkip(256 * n, 128 * n, 128 * n)
+        self.decoder_step2 = UpsampleSkip(128 * n, 64 * n, 64 * n)
+        self.decoder_step3 = UpsampleSkip(64 * n, 32 * n, 32 * n)
+        self.decoder_step4 = nn.Conv2d(32 * n, 32 * n, 3, 1, 1)
 
     def encode(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         f = self.encoder_step_1(image)
         l = self.encoder_step_2(f)
         return f, l, self.encoder_step_3(l)
 
-    def forward(self, image0: torch.Tensor, image1: torch.Tensor) -> torch.Tensor:
-        for name, img in (("P_t-1", image0), ("P_t", image1)):
+    def forward(self, *images: torch.Tensor) -> torch.Tensor:
+        if len(images) != self.num_frames:
+            raise ValueError(f"this U-Net fuses {self.num_frames} pseudo-images, got {len(images)}")
+        for i, img in enumerate(images):
             if img.dim() != 4 or img.shape[1] != self.in_channels:
-                raise ValueError(f"{name} pseudo-image must be (B, {self.in_channels}, H, W), got {tuple(img.shape)}")
-        f0, l0, r0 = self.encode(image0)
-        f1, l1, r1 = self.encode(image1)   # same weights for both frames
-        # Frame order in every concatenation: P_t−1 first, then P_t (the reference's order).
-        s = self.decoder_step1(torch.cat([r0, r1], 1), torch.cat([l0, l1], 1))
-        t = self.decoder_step2(s, torch.cat([f0, f1], 1))
-        u = self.decoder_step3(t, torch.cat([image0, image1], 1))
+                raise ValueError(f"pseudo-image {i} (oldest first) must be (B, {self.in_channels}, H, W), "
+                                 f"got {tuple(img.shape)}")
+        levels = [self.encode(img) for img in images]   # same weights for every frame
+        # Frame order in every concatenation: oldest first, P_t last (the reference's order).
+        f, l, r = (torch.cat([lv[k] for lv in levels], 1) for k in range(3))
+        s = self.decoder_step1(r, l)
+        t = self.decoder_step2(s, f)
+        u = self.decoder_step3(t, torch.cat(images, 1))
         return self.decoder_step4(u)

@@ -14,7 +14,7 @@ from pydantic import Field
 from torch import nn
 
 from deltaflow.models.blocks.decoders import ConvGRU
-from deltaflow.models.blocks.pillars import PillarConfig, TwoFramePillarModel
+from deltaflow.models.blocks.pillars import PillarConfig, PillarModel
 from deltaflow.models.registry import register
 
 
@@ -43,7 +43,7 @@ class ConvGRUDecoder(nn.Module):
         return self.decoder(torch.cat([h, x], dim=1))
 
 
-class DeFlow(TwoFramePillarModel):
+class DeFlow(PillarModel):
     def __init__(self, config: DeFlowConfig | None = None):
         super().__init__(config or DeFlowConfig())
         self.head = ConvGRUDecoder(num_iters=self.config.num_iters)

@@ -12,7 +12,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from deltaflow.models.blocks.pillars import PillarConfig, TwoFramePillarModel
+from deltaflow.models.blocks.pillars import PillarConfig, PillarModel
 from deltaflow.models.registry import register
 
 
@@ -32,7 +32,7 @@ class LinearDecoder(nn.Module):
         return self.decoder(torch.cat([before, after, self.offset_encoder(offsets)], dim=1))
 
 
-class FastFlow3D(TwoFramePillarModel):
+class FastFlow3D(PillarModel):
     def __init__(self, config: FastFlow3DConfig | None = None):
         super().__init__(config or FastFlow3DConfig())
         self.head = LinearDecoder()

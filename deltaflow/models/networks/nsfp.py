@@ -39,7 +39,7 @@ class NSFPConfig(EgoCompensatedConfig):
     """Defaults = the reference's NSFP (SPEC §2)."""
 
     name: Literal["nsfp"] = "nsfp"
-    two_frame: ClassVar[bool] = True
+    exact_num_frames: ClassVar[int | None] = 2
     point_cloud_range: tuple[float, float, float, float, float, float] = (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0)
     filter_size: int = Field(128, ge=1, description="hidden width of the MLP prior")
     layer_size: int = Field(8, ge=1, description="hidden layers of the MLP prior")
