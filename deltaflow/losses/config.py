@@ -7,8 +7,8 @@ from pydantic import Field
 
 from deltaflow.config import StrictModel
 
-LossName = Literal["deltaflow", "deflow", "fastflow3d", "zeroflow", "seflow", "teflow"]
-SELF_SUPERVISED_LOSSES = ("seflow", "teflow")
+LossName = Literal["deltaflow", "deflow", "fastflow3d", "zeroflow", "seflow", "seflowpp", "teflow"]
+SELF_SUPERVISED_LOSSES = ("seflow", "seflowpp", "teflow")
 
 
 class SelfSupervisedLossConfig(StrictModel):
@@ -44,8 +44,8 @@ class SelfSupervisedLossConfig(StrictModel):
 
 class LossConfig(StrictModel):
     name: LossName = Field(
-        "deltaflow", description="deltaflow = DeFlow + category-balanced + instance (SPEC §3); seflow / teflow = "
-        "self-supervised (no ground truth; needs data.train_index=ssl and `deltaflow label`)")
+        "deltaflow", description="deltaflow = DeFlow + category-balanced + instance (SPEC §3); seflow / seflowpp / "
+        "teflow = self-supervised (no ground truth; needs data.train_index=ssl and `deltaflow label`)")
     reference_variant: bool = Field(
         False,
         description="reproduce the reference: background weight 0.1, sum over the batch, exp kept in the graph "

@@ -1,4 +1,4 @@
-"""Self-supervised losses as one callable: ``loss(pred, batch) → LossOutput`` (SeFlow, TeFlow).
+"""Self-supervised losses as one callable: ``loss(pred, batch) → LossOutput`` (SeFlow, SeFlow++, TeFlow).
 
 They read the batch's frames and their self-supervision labels (``Frames.dynamic`` / ``cluster``,
 from ``deltaflow label``), never ground-truth flow. Everything is compared in the ego frame of P_t,
@@ -105,23 +105,25 @@ def split_samples(pred: FlowPrediction, batch: SceneFlowBatch, point_cloud_range
 
 
 class SelfSupervisedLoss:
-    """SeFlow or TeFlow (``config.name``), weights from ``config.self_supervised``."""
+    """SeFlow, SeFlow++ or TeFlow (``config.name``), weights from ``config.self_supervised``."""
 
     self_supervised = True
 
     def __init__(self, config: LossConfig, point_cloud_range=None):
         if not config.is_self_supervised:
-            raise ValueError(f"SelfSupervisedLoss needs train.loss.name seflow or teflow, got {config.name!r}")
+            raise ValueError(f"SelfSupervisedLoss needs train.loss.name seflow, seflowpp or teflow, got {config.name!r}")
         self.config = config
         self.point_cloud_range = None if point_cloud_range is None else [float(x) for x in point_cloud_range]
 
     def per_sample_terms(self, pred: FlowPrediction, batch: SceneFlowBatch) -> tuple[dict[str, torch.Tensor], int]:
         from deltaflow.losses.seflow import seflow_terms
+        from deltaflow.losses.seflowpp import seflowpp_terms
         from deltaflow.losses.teflow import teflow_terms
 
-        seflow = self.config.name == "seflow"
-        fn = seflow_terms if seflow else teflow_terms
-        samples = split_samples(pred, batch, self.point_cloud_range, history=not seflow)   # P_t is SeFlow's only target
+        name = self.config.name
+        fn = {"seflow": seflow_terms, "seflowpp": seflowpp_terms, "teflow": teflow_terms}[name]
+        # P_t is SeFlow's only target: it needs no history frames moved and cropped
+        samples = split_samples(pred, batch, self.point_cloud_range, history=name != "seflow")
         rows = [fn(s, self.config.self_supervised) for s in samples]
         terms = {k: torch.stack([r[k] for r in rows]) for k in rows[0]}
         return terms, sum(len(s.source) for s in samples)

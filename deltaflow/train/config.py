@@ -156,6 +156,9 @@ def build_run_config(sections: dict[str, Any], preset: str | None = None) -> Run
     if ssl_loss != ssl_data:
         raise ConfigError(
             f"train.loss.name={train.loss.name} with data.train_index={data.train_index}: the self-supervised "
-            f"losses (seflow, teflow) train on data.train_index=ssl (frames labelled by `deltaflow label`) and "
+            f"losses (seflow, seflowpp, teflow) train on data.train_index=ssl (frames labelled by `deltaflow label`) and "
             f"the others on ground truth (flow); set both (e.g. a deltaflow-seflow-* / deltaflow-teflow-* preset)")
+    if train.loss.name == "seflowpp" and model.num_frames < 3:
+        raise ConfigError(f"train.loss.name=seflowpp checks each motion backwards against P_t−2: the model needs "
+                          f"num_frames ≥ 3, got {model.num_frames} (the seflowpp-local preset: deflowpp, 3 frames)")
     return RunConfig(model=model, data=data, train=train, preset=preset)

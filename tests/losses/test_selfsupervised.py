@@ -190,6 +190,35 @@ def test_teflow_multi_frame_chamfer_uses_history_at_constant_velocity():
     assert capped.terms["static"].item() == pytest.approx(0.6)
 
 
+def test_seflowpp_checks_the_motion_forwards_and_backwards():
+    # one dynamic point moving +0.5 m per frame, seen in P_t−2, P_t−1, P_t
+    b = _batch([[[-0.5, 0, 0]], [[0.0, 0, 0]], [[0.5, 0, 0]]], [np.eye(4)] * 3,
+               [[1], [1], [1]], [[0], [0], [0]], [0, 1, 2])
+    loss = build_loss({"name": "seflowpp", "self_supervised": {"min_dynamic_points": 0}})
+    good = loss(_pred(b, [[0.5, 0, 0]]), b)
+    assert good.total.item() == pytest.approx(0.0, abs=1e-12)
+    zero = loss(_pred(b, [[0.0, 0, 0]]), b).terms
+    # forward: 0.25 + 0.25 (both ways) to P_t; backward: the same to P_t−2; halved sum
+    assert zero["chamfer"].item() == pytest.approx((0.5 + 0.5) / 2)
+    assert zero["dynamic_chamfer"].item() == pytest.approx((0.5 + 0.5) / 2)
+    assert zero["static"].item() == 0.0 and zero["cluster"].item() == 0.0
+    # a prediction of +1.0: forward 0.25 off, backward (q − 1.0 vs −0.5) 0.25 off as well
+    over = loss(_pred(b, [[1.0, 0, 0]]), b).terms
+    assert over["chamfer"].item() == pytest.approx((0.5 + 0.5) / 2)
+    # a motion right backwards (P_t−2 at −0.5) but wrong forwards (P_t at +1.0) costs the forward half only
+    b2 = _batch([[[-0.5, 0, 0]], [[0.0, 0, 0]], [[1.0, 0, 0]]], [np.eye(4)] * 3,
+                [[1], [1], [1]], [[0], [0], [0]], [0, 1, 2])
+    half = loss(_pred(b2, [[0.5, 0, 0]]), b2).terms
+    assert half["chamfer"].item() == pytest.approx((0.5 + 0.0) / 2)
+    # at the start of a log (P_t−2 a clamped repeat of P_t−1) only the forward terms count, whole
+    b3 = _batch([[[0.0, 0, 0]], [[0.0, 0, 0]], [[0.5, 0, 0]]], [np.eye(4)] * 3,
+                [[1], [1], [1]], [[0], [0], [0]], [1, 1, 2])
+    start = loss(_pred(b3, [[0.0, 0, 0]]), b3).terms
+    assert start["chamfer"].item() == pytest.approx(0.5)
+    # the reference's dynamic-point threshold leaves the dynamic terms out for one point
+    assert build_loss({"name": "seflowpp"})(_pred(b, [[0.0, 0, 0]]), b).terms["dynamic_chamfer"].item() == 0.0
+
+
 def test_teflow_consensus_motion_votes_by_cosine_with_distance_and_time_weights():
     cfg = SelfSupervisedLossConfig()
     cands = np.array([[1.0, 0, 0], [1.0, 0.1, 0], [0.0, 1, 0], [0.9, 0, 0]])   # last: the network's
@@ -231,5 +260,5 @@ def test_self_supervised_loss_refuses_batches_without_labels_and_supervised_name
     b.frames.dynamic = None
     with pytest.raises(ValueError, match="deltaflow label"):
         build_loss({"name": "seflow"})(_pred(b, [[0.0, 0, 0]]), b)
-    with pytest.raises(ValueError, match="seflow or teflow"):
+    with pytest.raises(ValueError, match="seflow, seflowpp or teflow"):
         SelfSupervisedLoss(LossConfig(name="deltaflow"))

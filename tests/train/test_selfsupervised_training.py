@@ -56,6 +56,16 @@ def test_training_without_ground_truth_and_validation_where_it_exists(tmp_path, 
     assert last["hyper_parameters"]["config"]["train"]["loss"]["name"] == preset.split("-")[1]
 
 
+@pytest.mark.slow
+def test_seflowpp_trains_on_labelled_logs(tmp_path, capsys, simulated_training_data):
+    data = simulated_training_data
+    assert main(["label", str(data / "train"), "--no-progress"]) == 0
+    strip_ground_truth(data / "train")
+    assert _train(tmp_path, data, "deltaflow-teflow-cpu-small", "train.loss.name=seflowpp", "model.num_frames=3") == 0
+    last = torch.load(tmp_path / "runs" / "ssl" / "checkpoints" / "last.ckpt", weights_only=False)
+    assert last["global_step"] == 2 and last["hyper_parameters"]["config"]["train"]["loss"]["name"] == "seflowpp"
+
+
 def test_validation_split_without_ground_truth_is_skipped(tmp_path, capsys, simulated_training_data):
     data = simulated_training_data
     assert main(["label", str(data / "train"), "--no-progress"]) == 0
@@ -147,6 +157,11 @@ def test_loss_and_index_must_agree():
         load_run_config("deltaflow-cpu-small", ["train.loss.name=teflow"])
     with pytest.raises(ConfigError, match="train.loss.name=deltaflow with data.train_index=ssl"):
         load_run_config("deltaflow-teflow-cpu-small", ["train.loss.name=deltaflow"])
+    # SeFlow++ checks motion backwards against P_t−2: a two-frame model cannot train with it
+    with pytest.raises(ConfigError, match="seflowpp checks each motion backwards.*num_frames ≥ 3, got 2"):
+        load_run_config("deltaflow-teflow-cpu-small", ["train.loss.name=seflowpp", "model.num_frames=2"])
+    cfg = load_run_config("seflowpp-local")
+    assert cfg.model.name == "deflowpp" and cfg.model.num_frames == 3 and cfg.train.loss.name == "seflowpp"
     # weights are typed: an unknown key is an error naming it
     with pytest.raises(ConfigError, match="self_supervised.chamfer_wieght: unknown key"):
         load_run_config("deltaflow-teflow-cpu-small", ["train.loss.self_supervised.chamfer_wieght=2"])
