@@ -149,7 +149,16 @@ def child_all(source: str, inp: Path, out: Path) -> None:
 
     print(json.dumps({"tree": str(Path(deltaflow.__file__).parents[1]), "frames": frames, "points": points,
                       "wall_s": wall, "cpu_s": cpu, "check_s": sum(checked), "startup_s": startup,
-                      "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+                      "peak_mb": _own_peak_mb()}))
+
+
+def _own_peak_mb() -> float:
+    """This process's peak RSS (VmHWM): ru_maxrss would carry over the parent's peak across fork + exec, and
+    the parent holds the simulated inputs (every run then reported the same 2 GiB)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def time_tree(tree: Path, source: str, inp: Path, keep: Path | None) -> dict:

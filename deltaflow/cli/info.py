@@ -6,7 +6,7 @@ from __future__ import annotations
 import platform
 
 # Models without learned weights: a preset is all they need.
-WEIGHTLESS = ("nsfp", "ego-motion")
+WEIGHTLESS = ("nsfp", "fastnsf", "ego-motion")
 
 
 def register(sub) -> None:

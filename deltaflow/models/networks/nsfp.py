@@ -35,10 +35,10 @@ from deltaflow.models.registry import register
 CDIST_CHUNK_ELEMENTS = 1 << 24   # distance-matrix entries per cdist chunk (64 MiB in float32)
 
 
-class NSFPConfig(EgoCompensatedConfig):
-    """Defaults = the reference's NSFP (SPEC §2)."""
+class PriorOptimisationConfig(EgoCompensatedConfig):
+    """What NSFP and FastNSF share: the MLP prior fitted per sample by Adam with early stopping (defaults =
+    the references', SPEC §2)."""
 
-    name: Literal["nsfp"] = "nsfp"
     exact_num_frames: ClassVar[int | None] = 2
     point_cloud_range: tuple[float, float, float, float, float, float] = (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0)
     filter_size: int = Field(128, ge=1, description="hidden width of the MLP prior")
@@ -47,7 +47,6 @@ class NSFPConfig(EgoCompensatedConfig):
     lr: float = Field(8e-3, gt=0, description="Adam learning rate")
     min_delta: float = Field(5e-5, ge=0, description="a loss drop below this does not count as progress")
     early_patience: int = Field(30, ge=0, description="stop after this many steps without progress; 0 = never")
-    truncate_dist: float = Field(2.0, gt=0, description="squared NN distances (m²) at or above this count as 0")
     max_points: int | None = Field(None, ge=1, description="fit to at most this many random points per frame "
                                    "(the fitted prior still predicts every point); null = all points")
     nearest: Literal["auto", "kdtree", "cdist"] = Field(
@@ -62,6 +61,13 @@ class NSFPConfig(EgoCompensatedConfig):
             if h <= l:
                 raise ValueError(f"point_cloud_range: max {axis} ({h}) must exceed min {axis} ({l})")
         return self
+
+
+class NSFPConfig(PriorOptimisationConfig):
+    """Defaults = the reference's NSFP (SPEC §2)."""
+
+    name: Literal["nsfp"] = "nsfp"
+    truncate_dist: float = Field(2.0, gt=0, description="squared NN distances (m²) at or above this count as 0")
 
 
 def neural_prior(filter_size: int = 128, layer_size: int = 8) -> nn.Sequential:
@@ -179,18 +185,15 @@ class NSFP(SceneFlowModel):
                 fit1 = p1[torch.randperm(len(p1))[:c.max_points].to(p1.device)] if c.max_points else p1
                 net = neural_prior(c.filter_size, c.layer_size).to(p0.device)
                 net_inv = copy.deepcopy(net)   # the reference starts the backward prior as a copy
-            trees = {}
-            if method == "kdtree":   # the targets that do not move get their tree once
-                trees = {"p1": CloudIndex(fit1.detach()), "p0": CloudIndex(fit0.detach())}
-            optimizer = torch.optim.Adam([*net.parameters(), *net_inv.parameters()], lr=c.lr, weight_decay=0)
+            objective, params = self.objective(fit0, fit1, net, net_inv, method)
+            optimizer = torch.optim.Adam(params, lr=c.lr, weight_decay=0)
             stopper = EarlyStopping(c.early_patience, c.min_delta)
             best_loss, best_state, it, stopped = float("inf"), copy.deepcopy(net.state_dict()), 0, False
-            bar = tqdm(total=c.iterations, desc=f"NSFP sample {sample}", leave=False, disable=not c.progress)
+            bar = tqdm(total=c.iterations, desc=f"{type(self).__name__} sample {sample}", leave=False,
+                       disable=not c.progress)
             for it in range(1, c.iterations + 1):
                 optimizer.zero_grad(set_to_none=True)
-                warped = fit0 + net(fit0)
-                loss = (truncated_chamfer(warped, fit1, c.truncate_dist, method, trees.get("p1"))
-                        + truncated_chamfer(warped - net_inv(warped), fit0, c.truncate_dist, method, trees.get("p0")))
+                loss = objective()
                 value = float(loss.detach())
                 if value <= best_loss:   # the weights that gave this loss (before this step)
                     best_loss, best_state = value, copy.deepcopy(net.state_dict())
@@ -208,6 +211,21 @@ class NSFP(SceneFlowModel):
                 flow = net(p0)
         return flow.detach(), {"iterations": it, "best_loss": best_loss, "stopped_early": stopped,
                                "seconds": time.perf_counter() - start, "points": (len(fit0), len(fit1))}
+
+
+    def objective(self, fit0, fit1, net, net_inv, method):
+        """(loss of the current weights as a callable, the parameters Adam moves): NSFP's truncated Chamfer of
+        the warped points to P_t plus the cycle back through the inverse prior."""
+        c = self.config
+        trees = {}
+        if method == "kdtree":   # the targets that do not move get their tree once
+            trees = {"p1": CloudIndex(fit1.detach()), "p0": CloudIndex(fit0.detach())}
+
+        def loss():
+            warped = fit0 + net(fit0)
+            return (truncated_chamfer(warped, fit1, c.truncate_dist, method, trees.get("p1"))
+                    + truncated_chamfer(warped - net_inv(warped), fit0, c.truncate_dist, method, trees.get("p0")))
+        return loss, [*net.parameters(), *net_inv.parameters()]
 
 
 def optimisation_report(out: FlowPrediction) -> list[dict]:
