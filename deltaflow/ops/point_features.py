@@ -16,6 +16,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from deltaflow.ops.batch_norm import FixedOrderBatchNorm1d
 from deltaflow.ops.voxelize import VoxelAssignment
 
 
@@ -44,7 +45,7 @@ class PointFeatureNet(nn.Module):
         self.pfn_layers = nn.ModuleList([
             nn.Sequential(
                 nn.Linear(in_channels, out_channels, bias=False),
-                nn.BatchNorm1d(out_channels, eps=1e-3, momentum=0.01),
+                FixedOrderBatchNorm1d(out_channels, eps=1e-3, momentum=0.01),
                 nn.ReLU(inplace=True),
             )
         ])

@@ -7,6 +7,7 @@ import torch
 from torch import nn
 
 from deltaflow.ops.backend import get_backend
+from deltaflow.ops.batch_norm import FixedOrderBatchNorm1d
 from deltaflow.ops.sparse_tensor import SparseTensor
 
 
@@ -65,7 +66,7 @@ class InverseConv(_SparseConvBase):
         return get_backend(x.features.device).inverse_conv(self, x)
 
 
-class SparseBatchNorm(nn.BatchNorm1d):
+class SparseBatchNorm(FixedOrderBatchNorm1d):
     def forward(self, x: SparseTensor) -> SparseTensor:  # type: ignore[override]
         return x.replace_features(super().forward(x.features))
 

@@ -5,6 +5,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from deltaflow.ops.batch_norm import FixedOrderBatchNorm1d
+
 
 class MLPDecoder(nn.Module):
     """Reference default: [V2P, F] → Linear(32→32) → BN → ReLU → Linear(32→3). Names as ``Point_head``."""
@@ -12,7 +14,7 @@ class MLPDecoder(nn.Module):
     def __init__(self, voxel_dim: int = 16, point_dim: int = 16, hidden: int = 32):
         super().__init__()
         self.PPmodel_flow = nn.Sequential(
-            nn.Linear(voxel_dim + point_dim, hidden), nn.BatchNorm1d(hidden), nn.ReLU(inplace=True),
+            nn.Linear(voxel_dim + point_dim, hidden), FixedOrderBatchNorm1d(hidden), nn.ReLU(inplace=True),
             nn.Linear(hidden, 3),
         )
 
@@ -49,7 +51,7 @@ class GRUDecoder(nn.Module):
         super().__init__()
         self.gru = ConvGRU(input_dim=point_dim, hidden_dim=voxel_dim)
         self.decoder = nn.Sequential(
-            nn.Linear(voxel_dim + point_dim, hidden), nn.BatchNorm1d(hidden), nn.GELU(), nn.Linear(hidden, 3),
+            nn.Linear(voxel_dim + point_dim, hidden), FixedOrderBatchNorm1d(hidden), nn.GELU(), nn.Linear(hidden, 3),
         )
         self.num_iters = num_iters
 

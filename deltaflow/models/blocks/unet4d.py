@@ -12,6 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from deltaflow.ops.batch_norm import FixedOrderBatchNorm1d
 from deltaflow.ops.sparse_conv import InverseConv, StridedConv, SubMConv
 from deltaflow.ops.sparse_tensor import SparseTensor
 
@@ -30,17 +31,17 @@ class SpatioTemporalBlock(nn.Module):
         super().__init__()
         self.act = nn.LeakyReLU()
         self.spatial_conv_1 = SubMConv(channels_in, channels_mid, SPATIAL_KERNEL, ndim=4)
-        self.bn_s_1 = nn.BatchNorm1d(channels_mid)
+        self.bn_s_1 = FixedOrderBatchNorm1d(channels_mid)
         self.temporal_conv_1 = SubMConv(channels_in, channels_mid, TEMPORAL_KERNEL, ndim=4)
-        self.bn_t_1 = nn.BatchNorm1d(channels_mid)
+        self.bn_t_1 = FixedOrderBatchNorm1d(channels_mid)
         self.fusion_conv_1 = SubMConv(2 * channels_mid + channels_in, channels_mid, POINTWISE_KERNEL, ndim=4)
-        self.bn_fusion_1 = nn.BatchNorm1d(channels_mid)
+        self.bn_fusion_1 = FixedOrderBatchNorm1d(channels_mid)
         self.spatial_conv_2 = SubMConv(channels_mid, channels_mid, SPATIAL_KERNEL, ndim=4)
-        self.bn_s_2 = nn.BatchNorm1d(channels_mid)
+        self.bn_s_2 = FixedOrderBatchNorm1d(channels_mid)
         self.temporal_conv_2 = SubMConv(channels_mid, channels_mid, TEMPORAL_KERNEL, ndim=4)
-        self.bn_t_2 = nn.BatchNorm1d(channels_mid)
+        self.bn_t_2 = FixedOrderBatchNorm1d(channels_mid)
         self.fusion_conv_2 = SubMConv(3 * channels_mid, channels_out, POINTWISE_KERNEL, ndim=4)
-        self.bn_fusion_2 = nn.BatchNorm1d(channels_out)
+        self.bn_fusion_2 = FixedOrderBatchNorm1d(channels_out)
         self.pool = StridedConv(channels_out, channels_out, pool, pool, ndim=4) if pool is not None else None
         for m in self.modules():  # the reference's explicit BN init (= PyTorch's default)
             if isinstance(m, nn.BatchNorm1d):
