@@ -15,15 +15,8 @@ from deltaflow.cli.main import main
 from deltaflow.data import schema
 from deltaflow.metrics.leaderboard import validate_submission
 
-from .logs import EVAL_POSITIONS, LOG_ID, write_log
-
-
-@pytest.fixture()
-def log_dir(tmp_path):
-    d = tmp_path / "data"
-    d.mkdir()
-    frames = write_log(d / f"{LOG_ID}.h5", np.random.default_rng(0))
-    return d, frames
+from .logs import EVAL_POSITIONS, LOG_ID
+from .test_cli_eval import log_dir  # noqa: F401 - fixture
 
 
 def _reference_archive(path, frames, positions):

@@ -10,21 +10,9 @@ from deltaflow.models.base import frames_from_numpy
 from deltaflow.models.blocks.unet2d import FastFlow3DUNet
 from deltaflow.models.networks.deflowpp import DeFlowPP, DeFlowPPConfig
 
-from tests.models.test_deflow import SMALL_RANGE, make_pair, yaw_pose
+from tests.models.test_deflow import SMALL_RANGE, make_pair, n_params, one_thread, yaw_pose  # noqa: F401 - fixture
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-
-
-@pytest.fixture
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
-def n_params(model):
-    return sum(p.numel() for p in model.parameters())
 
 
 def test_parameter_count_and_widths_of_the_reference():

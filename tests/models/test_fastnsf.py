@@ -5,10 +5,9 @@ import pytest
 import torch
 
 import deltaflow
-from deltaflow.metrics import SceneFlowEvaluator
 from deltaflow.models.networks.fastnsf import FastNSF, FastNSFConfig, nearest_distance
 from tests.models.test_deflow import one_thread  # noqa: F401 - fixture
-from tests.models.test_nsfp import yaw
+from tests.models.test_nsfp import score_real_pair, yaw
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -66,14 +65,8 @@ def test_real_pair_three_way_epe(reference_frame):
                                   point_cloud_range=(-R, -R, -3, R, R, 3)))
     flow = model.predict([ref["pc0"], ref["pc1"]], [ref["city_SE3_ego0"], ref["city_SE3_ego1"]],
                          [ref["is_ground0"], ref["is_ground1"]])
-    near = (np.abs(ref["pc0"][:, :2]) <= R).all(axis=1) & ref["eval_mask"]
-    res = {}
-    for name, pred in (("fastnsf", flow), ("ego", ref["pred_flow"])):
-        ev = SceneFlowEvaluator(metrics=("threeway",))
-        ev.add_frame(ref["pc0"], pred, ref["gt_flow"], ref["ego_motion_f64"], ref["category_index"],
-                     ref["is_valid"], near)
-        res[name] = ev.compute()["threeway"]
-    tw, r = res["fastnsf"], model.last_report[0]
+    _, res = score_real_pair(ref, flow, R)
+    tw, r = res["method"], model.last_report[0]
     print(f"\nFastNSF real pair: three-way {tw['mean']:.4f} m (FD {tw['FD']:.4f}, FS {tw['FS']:.4f}, "
           f"BS {tw['BS']:.4f}); ego {res['ego']['mean']:.4f}; {r['iterations']} iterations, {r['seconds']:.1f} s")
     assert tw["mean"] <= 0.15

@@ -111,6 +111,19 @@ def test_recovers_a_rigid_motion_of_the_real_frame(reference_frame):
     assert epe.mean() < 0.05
 
 
+def score_real_pair(ref, flow, radius: float):
+    """(points scored, {"method": three-way of ``flow``, "ego": of ego-motion flow}) on the real pair's eval-mask
+    points with |x|, |y| ≤ ``radius``."""
+    near = (np.abs(ref["pc0"][:, :2]) <= radius).all(axis=1) & ref["eval_mask"]
+    res = {}
+    for name, pred in (("method", flow), ("ego", ref["pred_flow"])):
+        ev = SceneFlowEvaluator(metrics=("threeway",))
+        ev.add_frame(ref["pc0"], pred, ref["gt_flow"], ref["ego_motion_f64"], ref["category_index"],
+                     ref["is_valid"], near)
+        res[name] = ev.compute()["threeway"]
+    return near, res
+
+
 @pytest.mark.slow
 def test_real_pair_three_way_epe_in_the_published_range(reference_frame):
     """The real AV2 pair, ground removed, |x|, |y| ≤ 10 m; the prior is fitted to 4,096 points per frame
@@ -121,14 +134,8 @@ def test_real_pair_three_way_epe_in_the_published_range(reference_frame):
     model = NSFP(NSFPConfig(iterations=300, max_points=4096, progress=False, point_cloud_range=(-R, -R, -3, R, R, 3)))
     flow = model.predict([ref["pc0"], ref["pc1"]], [ref["city_SE3_ego0"], ref["city_SE3_ego1"]],
                          [ref["is_ground0"], ref["is_ground1"]])
-    near = (np.abs(ref["pc0"][:, :2]) <= R).all(axis=1) & ref["eval_mask"]
-    res = {}
-    for name, pred in (("nsfp", flow), ("ego", ref["pred_flow"])):
-        ev = SceneFlowEvaluator(metrics=("threeway",))
-        ev.add_frame(ref["pc0"], pred, ref["gt_flow"], ref["ego_motion_f64"], ref["category_index"],
-                     ref["is_valid"], near)
-        res[name] = ev.compute()["threeway"]
-    tw, r = res["nsfp"], model.last_report[0]
+    near, res = score_real_pair(ref, flow, R)
+    tw, r = res["method"], model.last_report[0]
     print(f"\nNSFP real pair (|x|,|y| ≤ {R:g} m, {int(near.sum())} points scored): three-way {tw['mean']:.4f} m "
           f"(FD {tw['FD']:.4f}, FS {tw['FS']:.4f}, BS {tw['BS']:.4f}); ego-motion only {res['ego']['mean']:.4f}; "
           f"{r['iterations']} iterations, {r['seconds']:.1f} s")

@@ -59,9 +59,11 @@ SCORE_CHUNK = 512   # points per block of the plane scores: a block's (512, K) d
 def inlier_counts(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, threshold_m: float) -> np.ndarray:
     """(K,) how many ``points`` lie within ``threshold_m`` of each plane (normals (K, 3), offsets (K,)).
 
-    The distances are the same products as one (P, 3) @ (3, K) matrix product (row blocks of it give the
-    same bits), taken a block of points at a time into reused buffers: the whole (P, K) array, its sum
-    and its absolute value would each stream through memory."""
+    The distances are the products of one (P, 3) @ (3, K) matrix product, taken a block of points at a time
+    into reused buffers: the whole (P, K) array, its sum and its absolute value would each stream through
+    memory. A BLAS may round a row differently in a block than in the whole product (its edge kernel takes
+    other rows): on 150 simulated 128k-point scans, 3 frames got a plane whose linefit mask differs in 2–7
+    points from the whole-matrix version; the other sources' outputs were the same bits."""
     k = len(normals)
     counts = np.zeros(k, dtype=np.int64)
     nt = np.ascontiguousarray(normals.T)
