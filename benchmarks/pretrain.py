@@ -1,6 +1,6 @@
 """The bundled weights' recipe: ``deltaflow.load("deltaflow-sim")``, trained on simulated logs only.
 
-    python benchmarks/pretrain.py [--out DIR] [--steps 24000] [--logs-per-rig 24] [--frames 30] [--seed 0]
+    python benchmarks/pretrain.py [--out DIR] [--steps 6000] [--logs-per-rig 24] [--frames 30] [--seed 0]
                                   [--export deltaflow/weights/deltaflow-sim.safetensors]
 
 1. Data: ``--logs-per-rig`` logs of ``--frames`` sweeps for each rig of ``RIGS`` (AV2's two VLP-32C,
@@ -33,7 +33,8 @@ sys.path.insert(0, str(REPO))
 
 RIGS = ("av2", "hdl64", "os128", "vlp16", "waymo")
 PRESET = "deltaflow-cpu-small"
-# The preset's recipe (its 0.5-epoch warm-up is ~4 % of 24,000 steps); the schedule spans --steps.
+# The preset's recipe (an epoch is about 1,700 steps: 120 logs × 29 samples, batch 2; its 0.5-epoch warm-up is
+# ~14 % of 6,000 steps); the cosine schedule spans --steps.
 RECIPE = ["model.num_frames=5", "train.max_epochs=1000", "train.progress_bar=false",
           "train.checkpoint_every_minutes=10", "train.log_every_n_steps=50"]
 STATE = "pretrain.json"
@@ -143,11 +144,11 @@ def export(out: Path, steps: int, seed: int, path: Path, data: dict, state: dict
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("/tmp/deltaflow_pretrain"))
-    ap.add_argument("--steps", type=int, default=24000)
+    ap.add_argument("--steps", type=int, default=6000)
     ap.add_argument("--logs-per-rig", type=int, default=24)
     ap.add_argument("--frames", type=int, default=30, help="sweeps per training log")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--workers", type=int, default=1, help="preprocessing workers")
+    ap.add_argument("--workers", type=int, default=2, help="preprocessing workers")
     ap.add_argument("--export", type=Path, default=REPO / "deltaflow" / "weights" / "deltaflow-sim.safetensors")
     ap.add_argument("--data-only", action="store_true", help="stop after the data stage")
     ap.add_argument("--hours", type=float, default=None,
