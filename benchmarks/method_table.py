@@ -36,7 +36,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--models", nargs="+", default=["deltaflow-av2-leaderboard", "deltaflow-cpu-small", "flow4d-local",
                                                     "deflow-local", "deflowpp-local", "fastflow3d-local",
-                                                    "fastnsf-fast", "fastnsf", "nsfp"])
+                                                    "fastnsf-fast", "fastnsf", "nsfp", "icp-flow-fast",
+                                                    "icp-flow"])
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import platform
 
 # Models without learned weights: a preset is all they need.
-WEIGHTLESS = ("nsfp", "fastnsf", "ego-motion")
+WEIGHTLESS = ("nsfp", "fastnsf", "icp-flow", "ego-motion")
 
 
 def register(sub) -> None:
