@@ -9,6 +9,9 @@
 2. Real OS1-128 scans (../shared/data/real/ouster_os1_128: three 10 Hz scans with poses, needs ouster-sdk):
    mean EPE of the non-ground points within 35 m against the pose-derived ego flow (the scene is
    static); also its 90th percentile and the share of points above 0.10 m. Target: mean ≤ 0.05 m.
+3. Real Velodyne scans (../shared/data/real/velodyne_packets: the VLP-16 and VLP-32C bags of raw
+   packets, 4–5 scans each, the sensors standing still; needs velodyne-decoder): the same EPE against zero
+   flow.
 Every model is loaded with its own defaults (``deltaflow.load``). Prints one table per part and, last,
 one JSON line; the load average is printed beside them.
 """
@@ -29,6 +32,7 @@ SHARED = Path(os.environ.get("DELTAFLOW_SHARED", REPO.parent / "shared"))
 AV2 = SHARED / "data" / "av2_sample" / "sensor" / "val"
 OUSTER = SHARED / "data" / "real" / "ouster_os1_128"
 NEAR_M = 35.0
+VELODYNE = (("vlp16", "VLP-16"), ("vlp32", "VLP-32C"))   # the VLS-128 bag has no serialization format: unreadable
 
 
 def av2_pair(models: dict, out: Path) -> dict:
@@ -54,17 +58,23 @@ def ouster_static(models: dict, out: Path) -> dict | None:
     except ImportError:
         print("ouster: skipped (pip install 'deltaflow[ouster]')")
         return None
-    from deltaflow.data import schema
-    from deltaflow.data.h5io import open_log
-    from deltaflow.data.index import build_index
     from deltaflow.data.ouster import preprocess_ouster
-    from deltaflow.geometry import ego_flow, relative_pose
-    from deltaflow.inference.sequence import predict_log
 
     path = out / "ouster" / "os.h5"
     if not path.is_file():
         preprocess_ouster(OUSTER / "OS-1-128_v2.3.0_1024x10_lb_n3.pcap", path,
                           poses_path=OUSTER / "OS-1-128_v2.3.0_1024x10_lb_n3_poses_kitti.txt", progress=False)
+    return static_epe(models, path)
+
+
+def static_epe(models: dict, path: Path) -> dict:
+    """Per model: EPE of the log's non-ground points within NEAR_M against the pose-derived ego flow."""
+    from deltaflow.data import schema
+    from deltaflow.data.h5io import open_log
+    from deltaflow.data.index import build_index
+    from deltaflow.geometry import ego_flow, relative_pose
+    from deltaflow.inference.sequence import predict_log
+
     lf = build_index(path).logs[0]
     res = {}
     for name, model in models.items():
@@ -83,6 +93,36 @@ def ouster_static(models: dict, out: Path) -> dict | None:
         res[name] = {"mean_epe": float(e.mean()), "p90": float(np.percentile(e, 90)),
                      "share_over_0.10": float((e > 0.10).mean()), "points": int(len(e)), "pairs": len(errs)}
     return res
+
+
+def velodyne_static(models: dict, out: Path) -> dict | None:
+    """The real Velodyne bags (VLP-16, VLP-32C, VLS-128 standing still: every point's flow is 0)."""
+    try:
+        import velodyne_decoder  # noqa: F401
+    except ImportError:
+        print("velodyne: skipped (pip install 'deltaflow[velodyne]')")
+        return None
+    from deltaflow.data.velodyne import preprocess_velodyne, read_scans
+
+    res = {}
+    for folder, sensor in VELODYNE:
+        (bag,) = [p for p in (SHARED / "data" / "real" / "velodyne_packets" / folder).iterdir() if p.is_dir()]
+        path = out / "velodyne" / f"{folder}.h5"
+        if not path.is_file():
+            n = sum(1 for _ in read_scans(bag, sensor))
+            poses = out / "velodyne" / f"{folder}_still.txt"
+            poses.parent.mkdir(parents=True, exist_ok=True)
+            np.savetxt(poses, np.tile(np.eye(4)[:3].ravel(), (n, 1)))      # the sensor stood still
+            preprocess_velodyne(bag, path, model=sensor, poses_path=poses, progress=False)
+        res[sensor] = static_epe(models, path)
+    return res
+
+
+def print_static(title: str, table: dict) -> None:
+    print(f"\n{title}")
+    print(f"  {'model':28s} {'mean':>7s} {'p90':>7s} {'>0.10 m':>8s} {'points':>8s}")
+    for name, r in table.items():
+        print(f"  {name:28s} {r['mean_epe']:7.4f} {r['p90']:7.4f} {100 * r['share_over_0.10']:7.1f}% {r['points']:8d}")
 
 
 def main() -> int:
@@ -109,13 +149,13 @@ def main() -> int:
                   f"{r['dynamic_mean']:8.3f}")
         ouster = ouster_static(models, out)
         if ouster:
-            print(f"\nreal OS1-128 scans: EPE of non-ground points within {NEAR_M:g} m against ego flow (target: "
-                  f"mean ≤ 0.05 m)")
-            print(f"  {'model':28s} {'mean':>7s} {'p90':>7s} {'>0.10 m':>8s} {'points':>8s}")
-            for name, r in ouster.items():
-                print(f"  {name:28s} {r['mean_epe']:7.4f} {r['p90']:7.4f} {100 * r['share_over_0.10']:7.1f}% "
-                      f"{r['points']:8d}")
-    print(json.dumps({"load": load, "av2_pair": av2, "ouster": ouster}))
+            print_static(f"real OS1-128 scans: EPE of non-ground points within {NEAR_M:g} m against ego flow "
+                         f"(target: mean ≤ 0.05 m)", ouster)
+        velodyne = velodyne_static(models, out)
+        for sensor, table in (velodyne or {}).items():
+            print_static(f"real {sensor} scans, sensor standing still: EPE of non-ground points within {NEAR_M:g} m "
+                         f"against zero flow", table)
+    print(json.dumps({"load": load, "av2_pair": av2, "ouster": ouster, "velodyne": velodyne}))
     return 0
 
 

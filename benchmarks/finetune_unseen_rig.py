@@ -1,6 +1,7 @@
 """Self-supervised fine-tuning from the bundled weights on a rig they never saw (issue #34 item 4).
 
     python benchmarks/finetune_unseen_rig.py [--steps 200] [--train-logs 4] [--seed 7] [--out DIR]
+                                             [--override train.lr=0.0002 ...]
 
 The rig: one 32-beam unit like nuScenes' Velodyne HDL-32E (−30.67° … +10.67°, 1.33° apart, 0.33° azimuth
 steps, 1.84 m up, 70 m range), which none of the pretraining rigs is (benchmarks/pretrain.py: AV2's two
@@ -53,6 +54,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--override", nargs="*", default=[], help="config overrides of the fine-tuning (key=value)")
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="deltaflow-unseen-rig-"))
     t0 = time.time()
@@ -73,7 +75,8 @@ def main() -> int:
     t = time.time()
     rc = cli(["train", "--preset", "deltaflow-teflow-cpu-small", "--init", "deltaflow-sim", "--data", str(out / "h5"),
               f"train.max_steps={args.steps}", "train.max_epochs=1000", f"train.output_dir={out / 'runs'}",
-              "train.run_name=unseen", "train.progress_bar=false", "train.log_every_n_steps=50", "data.val=null"])
+              "train.run_name=unseen", "train.progress_bar=false", "train.log_every_n_steps=50", "data.val=null",
+              *args.override])
     if rc:
         raise RuntimeError(f"fine-tuning exited {rc}")
     train_s = time.time() - t

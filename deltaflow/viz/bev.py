@@ -65,9 +65,14 @@ def save_bev(path: str | Path, points: np.ndarray, panels: dict[str, np.ndarray]
         ax.set_ylabel("y (m, left)")
 
     for ax, (name, f) in zip(axes, panels.items()):
-        rgb = flow_to_rgb(np.nan_to_num(f[near, :2]), max_magnitude)
+        xy = np.nan_to_num(f[near, :2])
+        mag = np.linalg.norm(xy, axis=1)
+        order = np.argsort(mag, kind="stable")   # movers drawn last, on top of the static world
+        # Movers are a few hundred of ~100k points: drawn 4× larger (at least 3 pt²) so that they can be seen.
+        size = np.where(mag[order] > MOVING_M, max(4 * point_size, 3.0), point_size)
         frame(ax, name)
-        ax.scatter(points[near, 0], points[near, 1], c=rgb, s=point_size, linewidths=0)
+        ax.scatter(points[near][order, 0], points[near][order, 1], c=flow_to_rgb(xy[order], max_magnitude), s=size,
+                   linewidths=0)
     if error is not None:
         ax = axes[n - 1]
         frame(ax, error_title)
@@ -113,9 +118,15 @@ def residual_gt(sample) -> tuple[np.ndarray, np.ndarray]:
     return f[-2].points[keep], (sample.labels.flow_total - ego)[keep]
 
 
-def busiest_sample(dataset) -> int:
-    """Index of the labelled sample whose P_{t−1} has the most moving non-ground points (the first on a tie)."""
-    counts = [int((np.linalg.norm(residual_gt(dataset[i])[1], axis=1) > MOVING_M).sum()) for i in range(len(dataset))]
+def busiest_sample(dataset, extent_m: float = 35.0) -> int:
+    """Index of the labelled sample whose P_{t−1} has the most moving non-ground points within the picture's
+    ±``extent_m`` (movers beyond it are not drawn; the first on a tie)."""
+    def movers(i):
+        pts, res = residual_gt(dataset[i])
+        inside = (np.abs(pts[:, :2]) <= extent_m).all(axis=1)
+        return int(((np.linalg.norm(res, axis=1) > MOVING_M) & inside).sum())
+
+    counts = [movers(i) for i in range(len(dataset))]
     if not counts:
         raise ValueError("no labelled samples to choose from")
     return int(np.argmax(counts))

@@ -40,11 +40,11 @@ def test_save_bev_with_an_error_panel(tmp_path):
 class _Sample:
     """The parts of a dataset sample that busiest_sample reads: frames t−1, t and the labels."""
 
-    def __init__(self, moving: int, n: int = 20):
+    def __init__(self, moving: int, n: int = 20, x0: float = 0.0):
         from types import SimpleNamespace
 
         pts = np.zeros((n, 3), np.float32)
-        pts[:, 0] = np.arange(n)
+        pts[:, 0] = x0 + np.arange(n)
         flow = np.zeros((n, 3), np.float32)
         flow[:moving, 0] = 0.3            # moving: 3 m/s at 10 Hz
         flow[moving:moving + 2, 0] = 0.04  # below the 0.05 m threshold: static
@@ -57,5 +57,8 @@ def test_busiest_sample_counts_moving_points_of_the_residual_flow():
     from deltaflow.viz.bev import busiest_sample
 
     assert busiest_sample([_Sample(2), _Sample(7), _Sample(5), _Sample(7)]) == 1
+    # movers beyond the picture's ±35 m are not drawn, so they do not count
+    assert busiest_sample([_Sample(12, x0=30.0), _Sample(7)]) == 1      # 30..41 m: 6 of the 12 inside
+    assert busiest_sample([_Sample(12, x0=30.0), _Sample(5)]) == 0
     with pytest.raises(ValueError, match="no labelled samples"):
         busiest_sample([])
