@@ -3,7 +3,8 @@
 ``ModelConfig``: what every model config has, ``num_frames`` (declared and validated here only; a model
 sets its default and, where it takes no other, its exact number of frames as class variables).
 ``EgoCompensatedConfig``: how a model applies ego motion (every model moves frames into the ego frame of
-P_t). ``GridConfig``: the voxel grid of every voxel-based model.
+P_t). ``PointRangeConfig``: the point box of the point-based methods (NSFP, FastNSF, ICP-Flow).
+``GridConfig``: the voxel grid of every voxel-based model.
 """
 from __future__ import annotations
 
@@ -62,6 +63,21 @@ class EgoCompensatedConfig(ModelConfig):
             "including points that float64 puts in a neighbouring voxel"
         ),
     )
+
+
+class PointRangeConfig(EgoCompensatedConfig):
+    """The box of points a point-based method (no voxel grid) works on; points outside get ego flow.
+    Inclusive on both ends, as the references' range filters."""
+
+    point_cloud_range: tuple[float, float, float, float, float, float] = (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0)
+
+    @model_validator(mode="after")
+    def _check_range(self):
+        lo, hi = self.point_cloud_range[:3], self.point_cloud_range[3:]
+        for axis, l, h in zip("xyz", lo, hi):
+            if h <= l:
+                raise ValueError(f"point_cloud_range: max {axis} ({h}) must exceed min {axis} ({l})")
+        return self
 
 
 class GridConfig(EgoCompensatedConfig):

@@ -48,18 +48,17 @@ from tqdm.auto import tqdm
 
 from deltaflow.data.batch import FlowPrediction, Frames
 from deltaflow.models.base import SceneFlowModel
-from deltaflow.models.config import EgoCompensatedConfig
+from deltaflow.models.config import PointRangeConfig
 from deltaflow.models.registry import register
 from deltaflow.ops.rigid_registration import euler_zyx_degrees, icp, transform
 from deltaflow.ops.translation_histogram import TranslationGrid, histogram_peaks, translation_histogram
 
 
-class ICPFlowConfig(EgoCompensatedConfig):
+class ICPFlowConfig(PointRangeConfig):
     """Defaults = the reference's ``conf/model/icpflow.yaml``."""
 
     name: Literal["icp-flow"] = "icp-flow"
     exact_num_frames: ClassVar[int | None] = 2
-    point_cloud_range: tuple[float, float, float, float, float, float] = (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0)
     thres_dist: float = Field(0.1, gt=0, description="ICP correspondence and inlier distance, and the "
                               "translation histogram's step (m)")
     translation_frame: float = Field(1.67, gt=0, description="largest translation of a cluster between the "
@@ -80,10 +79,6 @@ class ICPFlowConfig(EgoCompensatedConfig):
 
     @model_validator(mode="after")
     def _check(self):
-        lo, hi = self.point_cloud_range[:3], self.point_cloud_range[3:]
-        for axis, l, h in zip("xyz", lo, hi):
-            if h <= l:
-                raise ValueError(f"point_cloud_range: max {axis} ({h}) must exceed min {axis} ({l})")
         if self.nms_kernel % 2 == 0:
             raise ValueError(f"nms_kernel must be odd (a window centred on its bin), got {self.nms_kernel}")
         return self

@@ -22,25 +22,24 @@ from typing import ClassVar, Literal
 
 import numpy as np
 import torch
-from pydantic import Field, model_validator
+from pydantic import Field
 from torch import nn
 from tqdm.auto import tqdm
 
 from deltaflow.data.batch import FlowPrediction, Frames
 from deltaflow.losses.chamfer import CloudIndex, nearest
 from deltaflow.models.base import SceneFlowModel
-from deltaflow.models.config import EgoCompensatedConfig
+from deltaflow.models.config import PointRangeConfig
 from deltaflow.models.registry import register
 
 CDIST_CHUNK_ELEMENTS = 1 << 24   # distance-matrix entries per cdist chunk (64 MiB in float32)
 
 
-class PriorOptimisationConfig(EgoCompensatedConfig):
+class PriorOptimisationConfig(PointRangeConfig):
     """What NSFP and FastNSF share: the MLP prior fitted per sample by Adam with early stopping (defaults =
     the references', SPEC §2)."""
 
     exact_num_frames: ClassVar[int | None] = 2
-    point_cloud_range: tuple[float, float, float, float, float, float] = (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0)
     filter_size: int = Field(128, ge=1, description="hidden width of the MLP prior")
     layer_size: int = Field(8, ge=1, description="hidden layers of the MLP prior")
     iterations: int = Field(5000, ge=1, description="most optimisation steps per sample")
@@ -53,14 +52,6 @@ class PriorOptimisationConfig(EgoCompensatedConfig):
         "auto", description="nearest neighbours: KD-tree (CloudIndex), chunked torch.cdist, or auto (cdist on CUDA)")
     seed: int = Field(0, description="seeds the prior's initialisation and the subsampling, per sample")
     progress: bool = Field(True, description="show a tqdm bar of the iterations of each sample")
-
-    @model_validator(mode="after")
-    def _check(self):
-        lo, hi = self.point_cloud_range[:3], self.point_cloud_range[3:]
-        for axis, l, h in zip("xyz", lo, hi):
-            if h <= l:
-                raise ValueError(f"point_cloud_range: max {axis} ({h}) must exceed min {axis} ({l})")
-        return self
 
 
 class NSFPConfig(PriorOptimisationConfig):
