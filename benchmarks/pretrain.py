@@ -76,19 +76,19 @@ def prepare_data(out: Path, logs_per_rig: int, frames: int, seed: int, workers: 
             "randomisation": dr.model_dump(mode="json")}
 
 
-def run_config(out: Path, steps: int, seed: int):
+def run_config(out: Path, steps: int, seed: int, extra: tuple[str, ...] = ()):
     from deltaflow.train.config import load_run_config
 
-    return load_run_config(PRESET, RECIPE + [f"train.max_steps={steps}", f"train.seed={seed}", "data.val=null",
+    return load_run_config(PRESET, RECIPE + list(extra) + [f"train.max_steps={steps}", f"train.seed={seed}", "data.val=null",
                                              f"train.output_dir={out / 'runs'}", "train.run_name=pretrain"])
 
 
-def train(out: Path, steps: int, seed: int, hours: float | None) -> tuple[int, float]:
+def train(out: Path, steps: int, seed: int, hours: float | None, extra: tuple[str, ...] = ()) -> tuple[int, float]:
     """Train (or resume) to ``steps``, this sitting for at most ``hours``; returns (the step reached, this
     sitting's wall seconds)."""
     from deltaflow.train.run import last_checkpoint, train as fit
 
-    cfg = run_config(out, steps, seed)
+    cfg = run_config(out, steps, seed, extra)
     resume = "last" if last_checkpoint(cfg).is_file() else None
     t = time.time()
     limit = {} if hours is None else {"max_time": {"seconds": int(hours * 3600)}}
@@ -113,14 +113,15 @@ def heldout_scores(model, out: Path) -> dict:
     return res
 
 
-def export(out: Path, steps: int, seed: int, path: Path, data: dict, state: dict, scores: dict) -> Path:
+def export(out: Path, steps: int, seed: int, path: Path, data: dict, state: dict, scores: dict,
+           extra: tuple[str, ...] = ()) -> Path:
     import torch
 
     import deltaflow
     from deltaflow.models.weights_file import save_weights
     from deltaflow.train.run import last_checkpoint
 
-    ckpt = last_checkpoint(run_config(out, steps, seed))
+    ckpt = last_checkpoint(run_config(out, steps, seed, extra))
     model = deltaflow.load(ckpt, device="cpu")
     # our own checkpoint, written by this script: its optimiser step count
     done = int(torch.load(ckpt, map_location="cpu", weights_only=False)["global_step"])
@@ -128,7 +129,7 @@ def export(out: Path, steps: int, seed: int, path: Path, data: dict, state: dict
     wall = sum(s["wall_s"] for s in state["sittings"])
     provenance = {
         "name": path.stem,
-        "recipe": {"command": state["command"], "preset": PRESET, "overrides": RECIPE, "steps": steps,
+        "recipe": {"command": state["command"], "preset": PRESET, "overrides": RECIPE + list(extra), "steps": steps,
                    "steps_done": done, "finished": done >= steps,
                    "wall_h": round(wall / 3600, 2), "sittings": len(state["sittings"]), "commit": commit,
                    "host": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch "
@@ -151,6 +152,8 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2, help="preprocessing workers")
     ap.add_argument("--export", type=Path, default=REPO / "deltaflow" / "weights" / "deltaflow-sim.safetensors")
     ap.add_argument("--data-only", action="store_true", help="stop after the data stage")
+    ap.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
+                    help="a config override beside the recipe's (repeatable; part of the run and of the file's header)")
     ap.add_argument("--hours", type=float, default=None,
                     help="end this sitting after this much training (checkpointed; the same command continues)")
     ap.add_argument("--export-unfinished", action="store_true",
@@ -159,7 +162,8 @@ def main() -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     state = _state(args.out)
     command = ("python benchmarks/pretrain.py " + f"--steps {args.steps} --logs-per-rig {args.logs_per_rig} "
-               f"--frames {args.frames} --seed {args.seed}")
+               f"--frames {args.frames} --seed {args.seed}"
+               + "".join(f" --override {o}" for o in args.override))
     if state.get("command", command) != command:
         ap.error(f"{args.out} holds the run of `{state['command']}`; use the same arguments or another --out")
     state["command"] = command
@@ -167,7 +171,7 @@ def main() -> int:
     if args.data_only:
         return 0
     if not args.export_unfinished:
-        step, wall = train(args.out, args.steps, args.seed, args.hours)
+        step, wall = train(args.out, args.steps, args.seed, args.hours, tuple(args.override))
         state["sittings"].append({"ended": time.strftime("%Y-%m-%d %H:%M"), "step": step, "wall_s": round(wall)})
         _save_state(args.out, state)
         print(f"[train] step {step} of {args.steps} ({wall / 60:.0f} min this sitting, "
@@ -178,12 +182,12 @@ def main() -> int:
     import deltaflow
     from deltaflow.train.run import last_checkpoint
 
-    ckpt = last_checkpoint(run_config(args.out, args.steps, args.seed))
+    ckpt = last_checkpoint(run_config(args.out, args.steps, args.seed, tuple(args.override)))
     if not ckpt.is_file():
         ap.error(f"no checkpoint under {args.out} to export yet")
     model = deltaflow.load(ckpt, device="cpu")
     scores = heldout_scores(model, args.out)
-    path = export(args.out, args.steps, args.seed, args.export, data, state, scores)
+    path = export(args.out, args.steps, args.seed, args.export, data, state, scores, tuple(args.override))
     print(f"[export] {path} ({path.stat().st_size / 2**20:.1f} MiB)", flush=True)
     return 0
 

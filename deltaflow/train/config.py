@@ -50,6 +50,9 @@ class TrainConfig(StrictModel):
     max_epochs: int = Field(21, ge=1)
     max_steps: int = Field(-1, description="> 0: stop after this many optimiser steps (the schedule spans them)")
     gradient_clip: float | None = Field(5.0, gt=0, description="max gradient L2 norm; null = no clipping")
+    ema_decay: float | None = Field(None, gt=0, lt=1, description=(
+        "keep an exponential moving average of the weights (and batch-norm statistics) with this decay per step "
+        "(Lightning's EMAWeightAveraging); validation and every checkpoint use the average; null = off"))
     accumulate_grad_batches: int = Field(1, ge=1)
     seed: int = 42
     accelerator: Literal["auto", "cpu", "gpu", "cuda"] = "auto"

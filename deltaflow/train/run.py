@@ -112,6 +112,10 @@ def build_trainer(config: RunConfig, has_val: bool, extra_callbacks: list | None
             auto_insert_metric_name=False, monitor=VAL_METRIC, mode="min", save_top_k=t.save_top_k,
             save_on_train_epoch_end=False,   # ranked when validation has produced the metric, never before
         ))
+    if t.ema_decay is not None:
+        from lightning.pytorch.callbacks import EMAWeightAveraging
+
+        callbacks.append(EMAWeightAveraging(decay=t.ema_decay))
     callbacks.append(LastCheckpoint(last_checkpoint(config), t.checkpoint_every_n_steps, t.checkpoint_every_minutes))
     logger = TensorBoardLogger(save_dir=str(out), name="tensorboard", version=TENSORBOARD_VERSION,
                                default_hp_metric=False, purge_step=resume_step)

@@ -136,3 +136,39 @@ def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path):
     assert w0.keys() == w1.keys()
     for k in w0:
         assert torch.equal(w0[k], w1[k]), k
+
+
+class KeepWeights(L.Callback):
+    """The model's weights after every optimiser step (what an EMA of the steps averages)."""
+
+    def __init__(self):
+        self.steps = []
+
+    def on_train_batch_end(self, trainer, module, *args):
+        self.steps.append(_weights(module))
+
+
+def test_ema_of_the_weights_is_what_the_checkpoint_holds(tmp_path):
+    """train.ema_decay: the last checkpoint (hence deltaflow.load and the exported weights) holds the
+    exponential moving average of the weights over the steps, a_k = d a_{k−1} + (1 − d) w_k from a_1 = w_1,
+    and the trained module ends with it too; without it the checkpoint holds the last step's weights."""
+    decay = 0.7
+    keep = KeepWeights()
+    cfg = _config(tmp_path, max_epochs=1, ema_decay=decay)
+    _, module = _fit(cfg, val=False, callbacks=[keep])
+    assert len(keep.steps) == 4
+    ema = {k: v.clone() for k, v in keep.steps[0].items()}
+    for w in keep.steps[1:]:
+        for k, v in w.items():
+            if v.is_floating_point():
+                ema[k] = decay * ema[k] + (1 - decay) * v
+    ck = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+    name = next(k for k, v in keep.steps[-1].items() if v.is_floating_point() and v.ndim == 2)
+    assert not torch.allclose(ema[name], keep.steps[-1][name])        # the test can tell the two apart
+    for k, v in ema.items():
+        if not v.is_floating_point():
+            continue                     # batch norm's integer batch count is not an average
+        assert torch.allclose(ck[f"model.{k}"].float(), v.float(), atol=1e-6), k
+        assert torch.allclose(module.model.state_dict()[k].float(), v.float(), atol=1e-6), k
+    with pytest.raises(ValueError, match="ema_decay"):
+        _config(tmp_path, ema_decay=1.0)
