@@ -79,6 +79,13 @@ class PointRangeConfig(EgoCompensatedConfig):
                 raise ValueError(f"point_cloud_range: max {axis} ({h}) must exceed min {axis} ({l})")
         return self
 
+    def in_range(self, points):
+        """(N,) bool: the rows of the (N, 3) tensor ``points`` inside the box, both ends included."""
+        import torch
+
+        r = torch.tensor(self.point_cloud_range, dtype=points.dtype, device=points.device)
+        return ((points >= r[:3]) & (points <= r[3:])).all(dim=1)
+
 
 class GridConfig(EgoCompensatedConfig):
     """Voxel grid shared by every voxel-based model: c = floor((p − min) / voxel), kept iff 0 ≤ c < grid."""

@@ -53,8 +53,8 @@ def _count_py(dst, src_sorted, lo, hi, lens, out):
     span = hi - lo
     n_src = src_sorted.shape[0]
     for i in range(dst.shape[0]):
-        # dst_x − src_x ∈ [lo_x, hi_x)  ⇔  src_x ∈ (dst_x − hi_x, dst_x − lo_x]; a margin of one ulp-scale
-        # slack on the search bounds, the exact test below decides
+        # dst_x − src_x ∈ [lo_x, hi_x)  ⇔  src_x ∈ (dst_x − hi_x, dst_x − lo_x]; the search bounds get 1 mm
+        # of slack against float32 rounding, and the exact test below decides
         first = np.searchsorted(src_sorted[:, 0], dst[i, 0] - hi[0] - np.float32(1e-3))
         last = np.searchsorted(src_sorted[:, 0], dst[i, 0] - lo[0] + np.float32(1e-3), side="right")
         for j in range(first, min(last, n_src)):

@@ -8,6 +8,8 @@ import numpy as np
 
 from deltaflow.atomic_write import atomic_path
 
+MOVING_M = 0.05   # residual flow per frame above which a point moves (0.5 m/s at 10 Hz: the official threshold)
+
 
 def flow_to_rgb(flow_xy: np.ndarray, max_magnitude: float) -> np.ndarray:
     """(N, 2) flow in metres → (N, 3) RGB in [0, 1]. Direction → hue (east = red, north = yellow-green…),
@@ -24,6 +26,15 @@ def flow_to_rgb(flow_xy: np.ndarray, max_magnitude: float) -> np.ndarray:
     sat = np.clip(np.linalg.norm(flow_xy, axis=1) / max_magnitude, 0.0, 1.0)
     hsv = np.stack([hue, sat, np.ones_like(hue)], axis=1)
     return hsv_to_rgb(hsv)
+
+
+def movers_on_top(flow_xy: np.ndarray, point_size: float) -> tuple[np.ndarray, np.ndarray]:
+    """(drawing order, marker sizes in that order) for points with x–y flow ``flow_xy``: slowest first, so
+    that movers are drawn last, on top of the static world, and 4× larger (at least 3 pt²): they are a few
+    hundred of ~100k points and would vanish otherwise."""
+    mag = np.linalg.norm(flow_xy, axis=1)
+    order = np.argsort(mag, kind="stable")
+    return order, np.where(mag[order] > MOVING_M, max(4 * point_size, 3.0), point_size)
 
 
 def save_bev(path: str | Path, points: np.ndarray, panels: dict[str, np.ndarray], extent_m: float = 35.0,
@@ -66,10 +77,7 @@ def save_bev(path: str | Path, points: np.ndarray, panels: dict[str, np.ndarray]
 
     for ax, (name, f) in zip(axes, panels.items()):
         xy = np.nan_to_num(f[near, :2])
-        mag = np.linalg.norm(xy, axis=1)
-        order = np.argsort(mag, kind="stable")   # movers drawn last, on top of the static world
-        # Movers are a few hundred of ~100k points: drawn 4× larger (at least 3 pt²) so that they can be seen.
-        size = np.where(mag[order] > MOVING_M, max(4 * point_size, 3.0), point_size)
+        order, size = movers_on_top(xy, point_size)
         frame(ax, name)
         ax.scatter(points[near][order, 0], points[near][order, 1], c=flow_to_rgb(xy[order], max_magnitude), s=size,
                    linewidths=0)
@@ -104,8 +112,6 @@ def _colour_wheel(ax, max_magnitude: float) -> None:
     ax.set_title(f"flow\n(rim = {max_magnitude:.2f} m/frame)", fontsize=9)
     ax.axis("off")
 
-
-MOVING_M = 0.05   # residual flow per frame above which a point moves (0.5 m/s at 10 Hz: the official threshold)
 
 
 def residual_gt(sample) -> tuple[np.ndarray, np.ndarray]:

@@ -22,7 +22,7 @@ from deltaflow.data.h5io import open_log
 from deltaflow.data.index import build_index
 from deltaflow.data.prediction_file import ATTR_KIND, FLOW, KIND
 from deltaflow.geometry import ego_flow, relative_pose, transform_points
-from deltaflow.viz.bev import MOVING_M, flow_to_rgb
+from deltaflow.viz.bev import flow_to_rgb, movers_on_top
 
 MOVING_M = 0.05          # per frame: the dynamic threshold of the three-way EPE
 ERROR_SCALE_M = 0.5      # end-point error shown fully red
@@ -179,10 +179,9 @@ def write_animation(flows_path: str | Path, out: str | Path, data: str | Path | 
         p = s.points[keep]
         near = (np.abs(p[:, 0]) <= extent_m) & (np.abs(p[:, 1]) <= extent_m)
         motion = np.nan_to_num((s.flow - s.ego_flow)[keep][near][:, :2])
-        mag = np.linalg.norm(motion, axis=1)
-        order = np.argsort(mag, kind="stable")   # movers last, on top, and larger: they are few
-        ax.scatter(p[near][order, 0], p[near][order, 1], c=flow_to_rgb(motion[order], max_magnitude),
-                   s=np.where(mag[order] > MOVING_M, 3.0, 0.6), linewidths=0)
+        order, size = movers_on_top(motion, 0.6)
+        ax.scatter(p[near][order, 0], p[near][order, 1], c=flow_to_rgb(motion[order], max_magnitude), s=size,
+                   linewidths=0)
         ax.set_xlim(-extent_m, extent_m)
         ax.set_ylim(-extent_m, extent_m)
         ax.set_aspect("equal")

@@ -7,7 +7,7 @@ import torch
 import deltaflow
 from deltaflow.models.networks.fastnsf import FastNSF, FastNSFConfig, nearest_distance
 from tests.models.test_deflow import one_thread  # noqa: F401 - fixture
-from tests.models.test_nsfp import score_real_pair, yaw
+from tests.models.test_nsfp import rigid_copy_of_real_frame, score_real_pair
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -39,13 +39,7 @@ def test_presets_hold_the_published_settings_and_nothing_trains():
 
 
 def test_recovers_a_rigid_motion_of_the_real_frame(reference_frame):
-    ref = reference_frame
-    pc0 = ref["pc0"][~ref["is_ground0"]]
-    pc0 = pc0[np.linalg.norm(pc0[:, :2], axis=1) < 20]
-    pc0 = pc0[np.random.default_rng(0).choice(len(pc0), 2048, replace=False)]
-    T = yaw(1.0, [0.8, 0.1, 0.02])
-    pc1 = (pc0.astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
-    gt = pc1.astype(np.float64) - pc0
+    pc0, pc1, gt = rigid_copy_of_real_frame(reference_frame)
     model = FastNSF(FastNSFConfig(iterations=500, progress=False, point_cloud_range=(-30, -30, -5, 30, 30, 5)))
     flow = model.predict([pc0, pc1], [np.eye(4), np.eye(4)])
     epe = np.linalg.norm(flow - gt, axis=1)

@@ -92,15 +92,20 @@ def test_ground_and_out_of_range_points_get_ego_flow_only():
     assert optimisation_report(out)[0]["points"] == (int((~excluded).sum()), 300)
 
 
-def test_recovers_a_rigid_motion_of_the_real_frame(reference_frame):
-    """A rigidly moved copy of the real P_t−1 (ground removed, within 20 m, 2,048 points)."""
-    ref = reference_frame
+def rigid_copy_of_real_frame(ref) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(P_t−1, its rigidly moved copy, the true flow): the real P_t−1 with ground removed, within 20 m, 2,048
+    points, moved by a known ego-like motion (≈ 8 m/s, 10°/s)."""
     pc0 = ref["pc0"][~ref["is_ground0"]]
     pc0 = pc0[np.linalg.norm(pc0[:, :2], axis=1) < 20]
     pc0 = pc0[np.random.default_rng(0).choice(len(pc0), 2048, replace=False)]
-    T = yaw(1.0, [0.8, 0.1, 0.02])                      # a known motion, ego-like (≈ 8 m/s, 10°/s)
+    T = yaw(1.0, [0.8, 0.1, 0.02])
     pc1 = (pc0.astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
-    gt = pc1.astype(np.float64) - pc0
+    return pc0, pc1, pc1.astype(np.float64) - pc0
+
+
+def test_recovers_a_rigid_motion_of_the_real_frame(reference_frame):
+    """A rigidly moved copy of the real P_t−1 (ground removed, within 20 m, 2,048 points)."""
+    pc0, pc1, gt = rigid_copy_of_real_frame(reference_frame)
     model = NSFP(NSFPConfig(iterations=500, progress=False, point_cloud_range=(-30, -30, -5, 30, 30, 5)))
     flow = model.predict([pc0, pc1], [np.eye(4), np.eye(4)])
     epe = np.linalg.norm(flow - gt, axis=1)

@@ -50,7 +50,7 @@ from deltaflow.data.batch import FlowPrediction, Frames
 from deltaflow.models.base import SceneFlowModel
 from deltaflow.models.config import PointRangeConfig
 from deltaflow.models.registry import register
-from deltaflow.ops.rigid_registration import euler_zyx_degrees, icp, transform
+from deltaflow.ops.rigid_registration import euler_zyx_degrees, icp, mean_nearest_distance, transform
 from deltaflow.ops.translation_histogram import TranslationGrid, histogram_peaks, translation_histogram
 
 
@@ -109,7 +109,7 @@ def cluster_pair(dst: np.ndarray, src: np.ndarray, min_cluster_size: int, max_cl
 
 
 class Segment:
-    """One cluster in one frame: its points, centroid, sorted bounding-box extents and (lazily) KD-tree."""
+    """One cluster in one frame: its points, centroid and sorted bounding-box extents."""
 
     def __init__(self, points: np.ndarray):
         self.points = points
@@ -131,17 +131,14 @@ class ICPFlow(SceneFlowModel):
         self.last_report = [{k.removeprefix("icpflow_"): v[b].item() for k, v in e.items()
                              if k.startswith("icpflow_")} for b in range(len(e["icpflow_seconds"]))]
 
-    def in_range(self, points: torch.Tensor) -> torch.Tensor:
-        r = torch.tensor(self.config.point_cloud_range, dtype=points.dtype, device=points.device)
-        return ((points >= r[:3]) & (points <= r[3:])).all(dim=1) & torch.isfinite(points).all(dim=1)
-
     def forward(self, frames: Frames) -> FlowPrediction:
         require_hdbscan()
         ego = self.ego_compensation(frames)
         moved = ego.points
         used = []
         for f in (0, 1):
-            keep = self.in_range(frames.points[f])   # the reference limits each frame in its own ego frame
+            # the reference limits each frame in its own ego frame
+            keep = self.config.in_range(frames.points[f]) & torch.isfinite(frames.points[f]).all(dim=1)
             if frames.ground_mask is not None:
                 keep &= ~frames.ground_mask[f]
             used.append(keep)
@@ -172,7 +169,9 @@ class ICPFlow(SceneFlowModel):
         src_segs = {int(l): Segment(src[src_labels == l]) for l in np.unique(src_labels) if l >= 0}
         dst_segs = {int(l): Segment(dst[dst_labels == l]) for l in np.unique(dst_labels) if l >= 0}
 
-        static = [(l, l) for l in sorted(set(src_segs) & set(dst_segs)) if self.plausible(src_segs[l], dst_segs[l])]
+        both = sorted(set(src_segs) & set(dst_segs))
+        static = [(both[i], both[i]) for i in np.flatnonzero(self.plausible([src_segs[l] for l in both],
+                                                                            [dst_segs[l] for l in both], pairwise=False))]
         matches = self.match(static, src_segs, dst_segs, rng, f"ICP-Flow sample {sample} static")
         report["static_matches"] = len(matches)
         rest_src = [l for l in sorted(src_segs) if l not in matches]
@@ -189,29 +188,25 @@ class ICPFlow(SceneFlowModel):
         return residual, report
 
     # -- candidates --------------------------------------------------------------------------------------
-    def plausible(self, a: Segment, b: Segment) -> bool:
-        """The reference's sanity check of a candidate pair."""
+    def plausible(self, S: list[Segment], D: list[Segment], pairwise: bool = True) -> np.ndarray:
+        """The reference's sanity check of candidate pairs: both sides ≥ ``min_cluster_size`` points, centroids
+        within ``translation_frame`` in x-y, every sorted bounding-box extent within a factor ``thres_box`` of
+        the other's. ``pairwise``: (len S, len D) for every pair; else (len S,) for S[i] with D[i]."""
         c = self.config
-        if min(len(a.points), len(b.points)) < c.min_cluster_size:
-            return False
-        if np.linalg.norm((b.mean - a.mean)[:2]) > c.translation_frame:
-            return False
-        return bool((np.minimum(a.extent, b.extent) >= c.thres_box * np.maximum(a.extent, b.extent)).all())
+        if not S or not D:
+            return np.zeros((len(S), len(D)) if pairwise else len(S), bool)
+        ns, nd = np.array([len(x.points) for x in S]), np.array([len(x.points) for x in D])
+        ms, md = np.stack([x.mean for x in S]), np.stack([x.mean for x in D])
+        es, ed = np.stack([x.extent for x in S]), np.stack([x.extent for x in D])
+        if pairwise:
+            ns, ms, es, nd, md, ed = ns[:, None], ms[:, None], es[:, None], nd[None], md[None], ed[None]
+        ok = np.minimum(ns, nd) >= c.min_cluster_size
+        ok &= np.linalg.norm((md - ms)[..., :2], axis=-1) <= c.translation_frame
+        return ok & (np.minimum(es, ed) >= c.thres_box * np.maximum(es, ed)).all(axis=-1)
 
     def plausible_pairs(self, src_labels, dst_labels, src_segs, dst_segs) -> list[tuple[int, int]]:
-        """Every (src, dst) label pair that passes the sanity check, vectorised over all pairs."""
-        if not src_labels or not dst_labels:
-            return []
-        c = self.config
-        S = [src_segs[l] for l in src_labels]
-        D = [dst_segs[l] for l in dst_labels]
-        ns, nd = np.array([len(s.points) for s in S]), np.array([len(d.points) for d in D])
-        ms, md = np.stack([s.mean for s in S]), np.stack([d.mean for d in D])
-        es, ed = np.stack([s.extent for s in S]), np.stack([d.extent for d in D])
-        ok = (np.minimum(ns[:, None], nd[None]) >= c.min_cluster_size)
-        ok &= np.linalg.norm(md[None, :, :2] - ms[:, None, :2], axis=2) <= c.translation_frame
-        lo, hi = np.minimum(es[:, None], ed[None]), np.maximum(es[:, None], ed[None])
-        ok &= (lo >= c.thres_box * hi).all(axis=2)
+        """Every (src, dst) label pair that passes the sanity check."""
+        ok = self.plausible([src_segs[l] for l in src_labels], [dst_segs[l] for l in dst_labels])
         i, j = np.nonzero(ok)
         return [(src_labels[a], dst_labels[b]) for a, b in zip(i, j)]
 
@@ -224,40 +219,41 @@ class ICPFlow(SceneFlowModel):
         for s, d in tqdm(pairs, desc=desc, leave=False, disable=not c.progress):
             a = subsample(src_segs[s].points, c.max_points, rng)
             b = subsample(dst_segs[d].points, c.max_points, rng)
-            T = self.register_pair(a, b)
-            error, ok = self.evaluate(a, b, T)
+            tree_a, tree_b = cKDTree(a), cKDTree(b)
+            T = self.register_pair(a, b, tree_a, tree_b)
+            error, ok = self.evaluate(a, b, T, tree_b)
             if not ok:
                 continue
             if s not in best or error < best[s][0]:   # ties: the smaller dst label (pairs come sorted)
                 best[s] = (error, d, T)
         return {s: (d, T) for s, (error, d, T) in best.items() if error < c.thres_error}
 
-    def register_pair(self, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-        """4×4 moving ``src`` onto ``dst``: the smaller segment is registered onto the larger one (and the
-        result inverted when that is ``dst``)."""
+    def register_pair(self, src: np.ndarray, dst: np.ndarray, src_tree: cKDTree, dst_tree: cKDTree) -> np.ndarray:
+        """4×4 moving ``src`` onto ``dst`` (with their KD-trees): the smaller segment is registered onto the
+        larger one (and the result inverted when that is ``dst``)."""
         swap = len(src) > len(dst)
         a, b = (dst, src) if swap else (src, dst)
-        tree_b, tree_a = cKDTree(b), cKDTree(a)
+        tree_a, tree_b = (dst_tree, src_tree) if swap else (src_tree, dst_tree)
         # Start: the histogram's peaks and zero translation, by the smaller of the two mean distances
         # (d(b, a + t) = d(b − t, a): one tree of each side serves every candidate).
         hist = translation_histogram(a, b, self.grid)
         candidates = [self.grid.translation(p) for p in histogram_peaks(hist, self.config.peaks,
                                                                         self.config.nms_kernel)]
         candidates.append(np.zeros(3))
-        errors = [min(tree_b.query(a + t, k=1)[0].mean(), tree_a.query(b - t, k=1)[0].mean()) for t in candidates]
+        errors = [min(mean_nearest_distance(a + t, tree_b), mean_nearest_distance(b - t, tree_a)) for t in candidates]
         init = np.eye(4)
         init[:3, 3] = candidates[int(np.argmin(errors))]
         T, _ = icp(a, b, init, self.config.thres_dist, self.config.icp_iterations, self.config.icp_relative_rmse,
                    dst_tree=tree_b)
-        if tree_b.query(transform(a, T), k=1)[0].mean() >= tree_b.query(transform(a, init), k=1)[0].mean():
+        if mean_nearest_distance(transform(a, T), tree_b) >= mean_nearest_distance(transform(a, init), tree_b):
             T = init   # ICP went wrong: keep the histogram's translation
         return np.linalg.inv(T) if swap else T
 
-    def evaluate(self, src: np.ndarray, dst: np.ndarray, T: np.ndarray) -> tuple[float, bool]:
+    def evaluate(self, src: np.ndarray, dst: np.ndarray, T: np.ndarray, dst_tree: cKDTree) -> tuple[float, bool]:
         """(error, accepted): the reference's ``match_eval`` + ``check_transformation`` of a registration."""
         c = self.config
         moved = transform(src, T)
-        d_src = cKDTree(dst).query(moved, k=1)[0]
+        d_src = dst_tree.query(moved, k=1)[0]
         d_dst = cKDTree(moved).query(dst, k=1)[0]
         in_src, in_dst = (d_src < c.thres_dist).sum(), (d_dst < c.thres_dist).sum()
         n_s, n_d = len(src), len(dst)

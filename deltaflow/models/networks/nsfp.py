@@ -125,16 +125,12 @@ class NSFP(SceneFlowModel):
         super().remember(out)
         self.last_report = optimisation_report(out)
 
-    def in_range(self, points: torch.Tensor) -> torch.Tensor:
-        r = torch.tensor(self.config.point_cloud_range, dtype=points.dtype, device=points.device)
-        return ((points >= r[:3]) & (points <= r[3:])).all(dim=1)   # inclusive, as the reference
-
     def forward(self, frames: Frames) -> FlowPrediction:
         ego = self.ego_compensation(frames)
         moved = ego.points
         used = []
         for f in (0, 1):
-            keep = self.in_range(moved[f]) & torch.isfinite(moved[f]).all(dim=1)
+            keep = self.config.in_range(moved[f]) & torch.isfinite(moved[f]).all(dim=1)
             if frames.ground_mask is not None:
                 keep &= ~frames.ground_mask[f]
             used.append(keep)
