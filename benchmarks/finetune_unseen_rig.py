@@ -1,7 +1,8 @@
 """Self-supervised fine-tuning from the bundled weights on a rig they never saw (issue #34 item 4).
 
     python benchmarks/finetune_unseen_rig.py [--steps 200] [--train-logs 4] [--seed 7] [--out DIR]
-                                             [--override train.lr=0.0002 ...]
+                                             [--label-args "--resolution 0.2 ..."]
+                                             [--override train.freeze_batchnorm=true train.lr=0.0002 ...]
 
 The rig: one 32-beam unit like nuScenes' Velodyne HDL-32E (−30.67° … +10.67°, 1.33° apart, 0.33° azimuth
 steps, 1.84 m up, 70 m range), which none of the pretraining rigs is (benchmarks/pretrain.py: AV2's two
@@ -54,6 +55,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--label-args", default="", help="options of `deltaflow label`, one string (e.g. '--resolution 0.3')")
     ap.add_argument("--override", nargs="*", default=[], help="config overrides of the fine-tuning (key=value)")
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="deltaflow-unseen-rig-"))
@@ -69,7 +71,7 @@ def main() -> int:
     print(f"[data] {args.train_logs} training logs + 1 held-out log of the HDL-32E-like rig ({time.time() - t0:.0f} s)",
           flush=True)
     t = time.time()
-    if cli(["label", str(out / "h5" / "train"), "--no-progress"]) != 0:
+    if cli(["label", str(out / "h5" / "train"), "--no-progress", *args.label_args.split()]) != 0:
         raise RuntimeError("labelling failed")
     print(f"[label] {time.time() - t:.0f} s", flush=True)
     t = time.time()

@@ -10,7 +10,20 @@ vote of connected components) and HDBSCAN clusters of the dynamic points, writte
 as the datasets `dufo_label` and `label` (versioned by the file attributes ssl_label_version and
 ssl_label_options). Logs already labelled with the same settings are skipped (resumable); each file
 is rewritten atomically. A log of one sweep, an empty sweep or a sweep without dynamic points gets
-valid empty labels. Then train with e.g. `deltaflow train --preset deltaflow-teflow-cpu-small --data DIR`."""
+valid empty labels. The DUFOMap voxel and the vote follow the sensor's beam spacing, measured from the
+points ("auto": 0.2 m / 0.3 m / 35 % with beams under 1° apart, 0.3 m / 0.5 m / 20 % at 1° and more,
+e.g. a VLP-16 or an HDL-32E); a number sets one for every log. Then train with e.g. `deltaflow train --preset deltaflow-teflow-cpu-small --data DIR`."""
+
+
+def _auto_or_number(flag: str):
+    def parse(text: str):
+        if text == "auto":
+            return text
+        try:
+            return float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} needs a number or 'auto', got {text!r}") from None
+    return parse
 
 
 def _origin(text: str) -> tuple[float, float, float]:
@@ -27,14 +40,19 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("label", help="self-supervision labels (DUFOMap + HDBSCAN) into preprocessed logs",
                               description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("logs", nargs="+", help="preprocessed .h5 log files or folders of them")
-    p.add_argument("--resolution", type=float, default=0.2, help="DUFOMap voxel size in metres (default 0.2)")
+    p.add_argument("--resolution", type=_auto_or_number("--resolution"), default="auto",
+                   help="DUFOMap voxel size in metres (default auto: 0.2, or 0.3 for beams ≥ 1° apart)")
     p.add_argument("--d-s", type=float, default=0.2, help="DUFOMap hit inflation d_s in metres (default 0.2)")
     p.add_argument("--d-p", type=int, default=1, help="DUFOMap free-space margin d_p in voxels (default 1)")
     p.add_argument("--sensor-origin", type=_origin, default=None, metavar="X,Y,Z",
                    help="LiDAR position in the points' frame, the rays' origin (default: AV2 logs the up "
                         "LiDAR's mounting 1.35,0,1.64; other sources 0,0,0)")
-    p.add_argument("--vote-fraction", type=float, default=0.35,
-                   help="dynamic share that makes a connected component dynamic (default 0.35; 0 = no vote)")
+    p.add_argument("--vote-fraction", type=_auto_or_number("--vote-fraction"), default="auto",
+                   help="dynamic share that makes a connected component dynamic (default auto: 0.35, or 0.2 for "
+                        "beams ≥ 1° apart; 0 = no vote)")
+    p.add_argument("--vote-voxel", type=_auto_or_number("--vote-voxel"), default="auto",
+                   help="voxel of the vote's connected components in metres (default auto: 0.3, or 0.5 for beams "
+                        "≥ 1° apart)")
     p.add_argument("--min-cluster-size", type=int, default=20, help="HDBSCAN min cluster size (default 20)")
     p.add_argument("--cluster-epsilon", type=float, default=0.7, help="HDBSCAN cluster selection ε in metres (0.7)")
     p.add_argument("--threads", type=int, default=0, help="DUFOMap threads (default 0 = all)")
@@ -47,7 +65,8 @@ def config_from_args(args: argparse.Namespace):
     from deltaflow.data.selfsupervised import LabelConfig
 
     return LabelConfig(resolution_m=args.resolution, d_s=args.d_s, d_p=args.d_p, sensor_origin_m=args.sensor_origin,
-                       vote_min_fraction=args.vote_fraction or None, min_cluster_size=args.min_cluster_size,
+                       vote_min_fraction=args.vote_fraction or None, vote_voxel_m=args.vote_voxel,
+                       min_cluster_size=args.min_cluster_size,
                        cluster_epsilon_m=args.cluster_epsilon, num_threads=args.threads)
 
 

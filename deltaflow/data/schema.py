@@ -40,6 +40,9 @@ ATTR_POSE_CHECK = "pose_check"         # what the poses check measured (deltaflo
 # Group names (str array) of the first frame of each segment, oldest first; a gap in the sweeps starts
 # a new segment, and no pair, flow label or history window crosses from one segment into the next.
 ATTR_SEGMENT_STARTS = "segment_starts"
+# (3,) float64: the LiDAR's position in the points' frame (the rays' origin), where the source says it
+# (AV2: the up LiDAR's calibration). Absent: the self-supervision labels fall back on the source's default.
+ATTR_SENSOR_ORIGIN = "sensor_origin_m"
 
 # Optional self-supervision labels (``deltaflow label``, ``preprocess … --self-supervised``;
 # deltaflow/data/selfsupervised.py). Any schema-2 file may carry them; readers that do not know them

@@ -4,8 +4,8 @@ For every sweep of a log, in the world frame:
 
 1. **DUFOMap** (``dufomap`` on PyPI) integrates all non-ground sweeps of the log (rays from the
    sensor origin to each point) and then labels each point dynamic (it lies in space that some
-   sweep saw as free) or static. Settings: resolution 0.2 m, d_s 0.2 m, d_p 1 — the SeFlow
-   reference's values (as we know its label script) and the best of a sweep on one simulated AV2-rig
+   sweep saw as free) or static. Settings (sensors with beams under 1° apart; sparser ones see
+   SPARSE_SETTINGS below): resolution 0.2 m, d_s 0.2 m, d_p 1 — the SeFlow reference's values (as we know its label script) and the best of a sweep on one simulated AV2-rig
    log of 40 sweeps (before the vote below; precision / recall): resolution 0.1 → 0.99 / 0.51,
    0.3 → 0.93 / 0.64; d_s 0.4 → 0.99 / 0.66; d_p 0 → 0.17 / 0.95, d_p 2 → 1.00 / 0.46; the chosen
    0.96 / 0.67. Rays must start at the sensor: from the ego origin (on the ground) 0.87 / 0.71.
@@ -35,11 +35,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from typing import Literal
+
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from deltaflow.config import StrictModel
 from deltaflow.data import schema
+from deltaflow.data.beam_spacing import vertical_beam_spacing_deg
 from deltaflow.data.h5io import LogReader, add_datasets, open_log
 
 # The dufomap binding logs its settings with glog at INFO level for every map it makes; glog reads
@@ -52,21 +55,58 @@ os.environ.setdefault("GLOG_minloglevel", "1")
 SENSOR_ORIGINS_BY_SOURCE = {"argoverse2-sensor": (1.35, 0.0, 1.64)}
 
 
-class LabelConfig(StrictModel):
-    """Settings of the self-supervision labelling (stored with the labels in ATTR_SSL_OPTIONS)."""
+# The settings of the DUFOMap voxel and the vote that depend on how far apart the sensor's beams are
+# (deltaflow/data/beam_spacing.py), "auto" in LabelConfig. Dense rings (AV2's VLP-32C pair, OS1-128,
+# HDL-64E, about 0.35° apart) keep the reference's 0.2 m voxel. Sparse ones (≥ 1°: VLP-16, HDL-32E) see
+# too little of a mover's vacated space through 0.2 m voxels: on simulated 30-sweep logs within 35 m,
+# precision / recall of the dynamic label, dense settings → sparse settings: HDL-32E-like 1.00 / 0.41 →
+# 0.91 / 0.77, VLP-16-like 0.95 / 0.03 → 0.98 / 0.72; on the dense rigs the sparse settings would cost
+# precision (OS1-128 0.96 → 0.73, AV2 0.89 → 0.89). The vote's voxel must bridge the gap between rings
+# on an object (1.33° at 20 m is 0.46 m).
+SPARSE_BEAMS_DEG = 1.0
+DENSE_SETTINGS = {"resolution_m": 0.2, "vote_voxel_m": 0.3, "vote_min_fraction": 0.35}
+SPARSE_SETTINGS = {"resolution_m": 0.3, "vote_voxel_m": 0.5, "vote_min_fraction": 0.2}
+SPACING_SWEEPS = 5        # sweeps of a log (evenly spread) whose beam spacing is measured
 
-    resolution_m: float = Field(0.2, gt=0, description="DUFOMap voxel size")
+
+class LabelConfig(StrictModel):
+    """Settings of the self-supervision labelling (stored with the labels in ATTR_SSL_OPTIONS); "auto":
+    by the sensor's measured beam spacing (DENSE_SETTINGS / SPARSE_SETTINGS)."""
+
+    resolution_m: float | Literal["auto"] = Field("auto", description="DUFOMap voxel size")
     d_s: float = Field(0.2, ge=0, description="DUFOMap: hits are inflated by this distance (metres)")
     d_p: int = Field(1, ge=0, description="DUFOMap: free space must be this many voxels clear of hits")
     hit_extension: bool = True
     sensor_origin_m: tuple[float, float, float] | None = Field(
-        None, description="ray origin in the points' frame; null = by the file's source (AV2: up LiDAR, else 0)")
-    vote_voxel_m: float = Field(0.3, gt=0, description="voxel of the connected components of the vote")
-    vote_min_fraction: float | None = Field(
-        0.35, gt=0, le=1, description="dynamic share that makes a component dynamic; null = no vote")
+        None, description="ray origin in the points' frame; null = the file's sensor_origin_m, else by its "
+                          "source (AV2: up LiDAR, else 0)")
+    vote_voxel_m: float | Literal["auto"] = Field("auto", description="voxel of the connected components of the vote")
+    vote_min_fraction: float | Literal["auto"] | None = Field(
+        "auto", description="dynamic share that makes a component dynamic; null = no vote")
     min_cluster_size: int = Field(20, ge=2, description="HDBSCAN min_cluster_size (reference 20)")
     cluster_epsilon_m: float = Field(0.7, ge=0, description="HDBSCAN cluster_selection_epsilon (reference 0.7)")
     num_threads: int = Field(0, ge=0, description="DUFOMap threads; 0 = all")
+
+    @field_validator("resolution_m", "vote_voxel_m")
+    @classmethod
+    def _positive(cls, v):
+        if v != "auto" and not v > 0:
+            raise ValueError(f"must be > 0 or 'auto', got {v}")
+        return v
+
+    @field_validator("vote_min_fraction")
+    @classmethod
+    def _fraction(cls, v):
+        if v not in ("auto", None) and not 0 < v <= 1:
+            raise ValueError(f"must be in (0, 1], 'auto' or null, got {v}")
+        return v
+
+    def resolved(self, beam_spacing_deg: float | None) -> "LabelConfig":
+        """These settings with every "auto" replaced by the dense or sparse value for this beam spacing
+        (None, nothing measured: dense, the reference's)."""
+        sparse = beam_spacing_deg is not None and beam_spacing_deg >= SPARSE_BEAMS_DEG
+        chosen = SPARSE_SETTINGS if sparse else DENSE_SETTINGS
+        return self.model_copy(update={k: v for k, v in chosen.items() if getattr(self, k) == "auto"})
 
 
 @dataclass
@@ -96,6 +136,8 @@ class LogLabelSummary:
 def sensor_origin(reader: LogReader, config: LabelConfig) -> np.ndarray:
     if config.sensor_origin_m is not None:
         return np.asarray(config.sensor_origin_m, dtype=np.float64)
+    if schema.ATTR_SENSOR_ORIGIN in reader.attrs:
+        return np.asarray(reader.attrs[schema.ATTR_SENSOR_ORIGIN], dtype=np.float64).reshape(3)
     source = str(reader.attrs.get(schema.ATTR_SOURCE, ""))
     for prefix, origin in SENSOR_ORIGINS_BY_SOURCE.items():
         if source.startswith(prefix):
@@ -184,17 +226,34 @@ def cluster_dynamic(points: np.ndarray, dynamic: np.ndarray, config: LabelConfig
     return out
 
 
-def options_json(config: LabelConfig, origin: np.ndarray) -> str:
-    d = config.model_dump(mode="json")
+def log_beam_spacing(reader: LogReader, origin: np.ndarray) -> float | None:
+    """Median beam spacing (degrees) of up to SPACING_SWEEPS sweeps spread over the log; None: no rings seen."""
+    keys = reader.group_keys
+    if not keys:
+        return None
+    picks = sorted({int(round(i)) for i in np.linspace(0, len(keys) - 1, min(SPACING_SWEEPS, len(keys)))})
+    found = [vertical_beam_spacing_deg(np.asarray(reader.read(keys[i], schema.LIDAR)).reshape(-1, 3), origin)
+             for i in picks]
+    found = [v for v in found if v is not None]
+    return round(float(np.median(found)), 3) if found else None
+
+
+def log_settings(reader: LogReader, config: LabelConfig) -> tuple[LabelConfig, np.ndarray, str]:
+    """The settings a log is labelled with (no "auto" left), its ray origin and their JSON record."""
+    origin = sensor_origin(reader, config)
+    spacing = log_beam_spacing(reader, origin)
+    resolved = config.resolved(spacing)
+    d = resolved.model_dump(mode="json")
     d["sensor_origin_m"] = [float(x) for x in origin]
-    return json.dumps(d, sort_keys=True)
+    d["beam_spacing_deg"] = spacing
+    return resolved, origin, json.dumps(d, sort_keys=True)
 
 
 def is_labelled(reader: LogReader, config: LabelConfig) -> bool:
     """The file has labels of this version written with these options."""
     a = reader.attrs
     return (int(a.get(schema.ATTR_SSL_VERSION, -1)) == schema.SSL_VERSION
-            and a.get(schema.ATTR_SSL_OPTIONS) == options_json(config, sensor_origin(reader, config)))
+            and a.get(schema.ATTR_SSL_OPTIONS) == log_settings(reader, config)[2])
 
 
 def compute_log_labels(path: str | Path, config: LabelConfig | None = None,
@@ -205,7 +264,7 @@ def compute_log_labels(path: str | Path, config: LabelConfig | None = None,
     summary = LogLabelSummary(path=path)
     t0 = time.perf_counter()
     with open_log(path, warn_reference_frame=False) as r:
-        origin = sensor_origin(r, config)
+        config, origin, options = log_settings(r, config)
         keys = r.group_keys
         points, grounds, poses = [], [], []
         for ts in keys:
@@ -218,7 +277,6 @@ def compute_log_labels(path: str | Path, config: LabelConfig | None = None,
             points.append(np.asarray(p, dtype=np.float32).reshape(-1, 3))
             grounds.append(g)
             poses.append(r.read(ts, schema.POSE).astype(np.float64))
-        options = options_json(config, origin)
     above = [p[~g] for p, g in zip(points, grounds)]
     dyn_above = dufomap_dynamic(above, poses, origin, config)
     frames = {}

@@ -53,6 +53,9 @@ class TrainConfig(StrictModel):
     ema_decay: float | None = Field(None, gt=0, lt=1, description=(
         "keep an exponential moving average of the weights (and batch-norm statistics) with this decay per step "
         "(Lightning's EMAWeightAveraging); validation and every checkpoint use the average; null = off"))
+    freeze_batchnorm: bool = Field(False, description=(
+        "keep every batch-norm layer's running statistics as they start (the layers stay in eval mode; their "
+        "scale and shift still train): fine-tuning from trained weights on a few logs"))
     accumulate_grad_batches: int = Field(1, ge=1)
     seed: int = 42
     accelerator: Literal["auto", "cpu", "gpu", "cuda"] = "auto"

@@ -40,6 +40,13 @@ class SceneFlowModule(L.LightningModule):
     def forward(self, frames):
         return self.model(frames)
 
+    def on_train_batch_start(self, batch, batch_idx: int) -> None:
+        # every batch: Lightning sets each submodule's mode itself (around validation, at the start of fit)
+        if self.run_config.train.freeze_batchnorm:
+            for m in self.model.modules():
+                if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                    m.eval()
+
     # --- training -------------------------------------------------------------------------
     def compute_loss(self, pred, batch: SceneFlowBatch):
         """The configured loss of a prediction: on the labels, or (SeFlow/TeFlow) on the batch's frames

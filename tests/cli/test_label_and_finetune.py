@@ -36,6 +36,9 @@ def test_bad_sensor_origin_is_one_line(simulated_training_data, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["label", str(simulated_training_data / "train"), "--sensor-origin", "1,2"])
     assert exc.value.code == 2 and "X,Y,Z" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["label", str(simulated_training_data / "train"), "--resolution", "fine"])
+    assert exc.value.code == 2 and "--resolution needs a number or 'auto'" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -77,11 +80,20 @@ def test_finetune_on_own_scans_from_a_checkpoint(simulated_training_data, tmp_pa
 
 
 def test_preprocess_av2_self_supervised_labels_every_log(tmp_path, capsys):
-    from deltaflow.sim import simulate_dataset
+    import json
 
-    simulate_dataset(tmp_path / "raw", num_logs=1, num_frames=3, seed=5, preset="tiny", progress=False)
+    from deltaflow.sim import simulate_dataset
+    from deltaflow.sim.presets import get_preset
+
+    rig = get_preset("tiny")
+    rig.lidar.units[0].translation_m = (0.2, 0.0, 1.9)        # not where AV2's up LiDAR sits
+    simulate_dataset(tmp_path / "raw", num_logs=1, num_frames=3, seed=5, preset=rig, progress=False)
     rc = main(["preprocess", "av2", str(tmp_path / "raw"), str(tmp_path / "out"), "--self-supervised", "--no-progress"])
     assert rc == 0 and "3 sweeps" in capsys.readouterr().out
     with open_log(next((tmp_path / "out").glob("*.h5"))) as r:
         assert all(r.has(ts, schema.SSL_DYNAMIC) for ts in r.timestamps)
         assert r.has(r.timestamps[0], schema.FLOW)             # beside the ground truth
+        # the rays start at the up LiDAR of the log's calibration (the preset's mounting), not at AV2's
+        up = (0.2, 0.0, 1.9)
+        assert np.allclose(r.attrs[schema.ATTR_SENSOR_ORIGIN], up)
+        assert np.allclose(json.loads(r.attrs[schema.ATTR_SSL_OPTIONS])["sensor_origin_m"], up)

@@ -168,7 +168,7 @@ def test_missing_annotations_allowed_means_no_objects(tmp_path, av2_val, referen
 def _file_contents(path: Path) -> dict:
     out = {}
     with h5py.File(path, "r") as h5:
-        out["attrs"] = {k: h5.attrs[k] for k in h5.attrs}
+        out["attrs"] = {k: np.asarray(h5.attrs[k]).tolist() if np.ndim(h5.attrs[k]) else h5.attrs[k] for k in h5.attrs}
         for g in h5:
             for name in h5[g]:
                 out[(g, name)] = h5[g][name][()].tobytes()
@@ -224,4 +224,7 @@ def test_log_without_calibration_is_fine(tmp_path, av2_val, preprocessed_real):
     (d / "calibration").rmdir()
     assert preprocess_av2(raw, tmp_path / "out", progress=False).ok
     a, b = _file_contents(tmp_path / "out" / f"{REAL_LOG}.h5"), _file_contents(preprocessed_real / f"{REAL_LOG}.h5")
+    # the same file but for the up LiDAR's position, which only the calibration tells
+    assert schema.ATTR_SENSOR_ORIGIN not in a["attrs"]
+    assert np.allclose(b["attrs"].pop(schema.ATTR_SENSOR_ORIGIN), [1.35018, 0.0, 1.64042], atol=1e-4)
     assert a == b

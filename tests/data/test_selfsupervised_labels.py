@@ -215,3 +215,34 @@ def test_dufomap_labels_of_a_simulated_av2_rig_log_match_the_true_dynamic_points
             fp += int((label & ~truth & keep).sum())
             fn += int((~label & truth & keep).sum())
     assert tp / (tp + fp) >= 0.99 and tp / (tp + fn) >= 0.78
+
+
+def test_auto_settings_follow_the_beam_spacing():
+    from deltaflow.data.selfsupervised import DENSE_SETTINGS, SPARSE_SETTINGS
+
+    auto = LabelConfig()
+    for spacing, expect in ((None, DENSE_SETTINGS), (0.35, DENSE_SETTINGS), (1.33, SPARSE_SETTINGS),
+                            (2.0, SPARSE_SETTINGS)):
+        r = auto.resolved(spacing)
+        assert {k: getattr(r, k) for k in expect} == expect, spacing
+    mine = LabelConfig(resolution_m=0.25, vote_min_fraction=None).resolved(2.0)   # given values are kept
+    assert (mine.resolution_m, mine.vote_voxel_m, mine.vote_min_fraction) == (0.25, 0.5, None)
+    with pytest.raises(ValueError):
+        LabelConfig(resolution_m=0)
+    with pytest.raises(ValueError):
+        LabelConfig(vote_min_fraction=1.5)
+
+
+def test_a_sparse_unit_is_labelled_with_the_sparse_settings_from_the_files_sensor_origin(tmp_path):
+    from tests.data.test_beam_spacing import VLP16, scan
+
+    sweeps = [scan(VLP16, height_m=1.8, seed=i) for i in range(3)]
+    attrs = {**ATTRS, schema.ATTR_SENSOR_ORIGIN: np.array([0.0, 0.0, 1.8])}
+    path = write_log(tmp_path / "vlp16.h5", sweeps, [pose(0.5 * i) for i in range(3)], attrs)
+    label_log(path, LabelConfig(num_threads=1))
+    with open_log(path) as r:
+        opts = json.loads(r.attrs[schema.ATTR_SSL_OPTIONS])
+    assert opts["sensor_origin_m"] == [0.0, 0.0, 1.8]
+    assert opts["beam_spacing_deg"] == pytest.approx(2.0, abs=0.03)
+    assert (opts["resolution_m"], opts["vote_voxel_m"], opts["vote_min_fraction"]) == (0.3, 0.5, 0.2)
+    assert label_logs(path, LabelConfig(num_threads=1), progress=False)[0].skipped      # resumes alike

@@ -172,3 +172,27 @@ def test_ema_of_the_weights_is_what_the_checkpoint_holds(tmp_path):
         assert torch.allclose(module.model.state_dict()[k].float(), v.float(), atol=1e-6), k
     with pytest.raises(ValueError, match="ema_decay"):
         _config(tmp_path, ema_decay=1.0)
+
+
+class KeepStart(L.Callback):
+    def on_train_start(self, trainer, module):
+        self.start = _weights(module)
+
+
+def test_frozen_batch_norm_keeps_its_statistics_and_trains_the_rest(tmp_path):
+    """train.freeze_batchnorm: over epochs and validations (where Lightning sets every submodule's mode
+    itself) the running statistics stay as they started, the other weights and the norms' affine train."""
+    keep = KeepStart()
+    _, module = _fit(_config(tmp_path, max_epochs=2, freeze_batchnorm=True), callbacks=[keep])
+    end = module.model.state_dict()
+    stats = [k for k in keep.start if k.endswith(("running_mean", "running_var", "num_batches_tracked"))]
+    assert stats
+    for k in stats:
+        assert torch.equal(end[k], keep.start[k]), k
+    trained = [k for k in keep.start if k not in stats and not torch.equal(end[k], keep.start[k])]
+    assert any(k.endswith(".weight") and keep.start[k].ndim == 1 for k in trained)   # a norm's scale
+    assert any(keep.start[k].ndim >= 2 for k in trained)                            # a convolution
+    # without it the statistics follow the batches
+    keep = KeepStart()
+    _, module = _fit(_config(tmp_path / "free", max_epochs=1), callbacks=[keep])
+    assert not torch.equal(module.model.state_dict()[stats[0]], keep.start[stats[0]])

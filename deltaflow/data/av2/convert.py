@@ -111,9 +111,13 @@ def convert_log(
         return {schema.FLOW: labels.flow_total, schema.FLOW_IS_VALID: labels.is_valid,
                 schema.FLOW_CATEGORY: labels.category, schema.FLOW_INSTANCE: labels.instance}
 
+    extra = {"deltaflow_version": deltaflow.__version__}
+    up_lidar = log.ego_SE3_sensor("up_lidar") if log.has_sensor("up_lidar") else None
+    if up_lidar is not None:
+        extra[schema.ATTR_SENSOR_ORIGIN] = up_lidar[:3, 3].astype(np.float64)
     attrs = LogAttrs(source=f"argoverse2-sensor:{log.log_id}", gt_options=options.model_dump_json(),
                      source_num_sweeps=len(stamps), frame_rate_hz=float(frame_rate_hz),
-                     has_eval_mask=masks_dir is not None, extra={"deltaflow_version": deltaflow.__version__})
+                     has_eval_mask=masks_dir is not None, extra=extra)
     plan = LogPlan(where=f"log {log.log_id}", error=AV2LogError, stamps=stamps, keys=stamps, names=stamps,
                    time_unit="ns", attrs=attrs, frames=frames, ground=GroundFit("none"), labels=labels,
                    check_points=lambda i: log.read_sweep(stamps[i]).points_ego, poses=poses, timing=timing)

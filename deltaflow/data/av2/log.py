@@ -218,6 +218,14 @@ class AV2Log:
         return se3_from_rt(quat_to_rotation(*q), t)
 
     # --- calibration (optional) ------------------------------------------------------------
+    def has_sensor(self, sensor_name: str) -> bool:
+        """The log has a calibration file that names ``sensor_name``."""
+        path = self.log_dir / "calibration" / "egovehicle_SE3_sensor.feather"
+        if not path.is_file():
+            return False
+        return sensor_name in _read_table(path, self.log_id, ("sensor_name",), "calibration").column(
+            "sensor_name").to_pylist()
+
     def ego_SE3_sensor(self, sensor_name: str) -> np.ndarray | None:
         """(4, 4) float64 extrinsics of ``sensor_name`` (e.g. ``up_lidar``), None without calibration."""
         path = self.log_dir / "calibration" / "egovehicle_SE3_sensor.feather"
