@@ -32,12 +32,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 
-def hdl32_rig():
+def hdl32_rig(height_m: float = 1.84):
     from deltaflow.sim.config import LidarConfig, LidarUnitConfig, SimConfig
 
     elevations = np.linspace(-30.67, 10.67, 32).round(3).tolist()
     return SimConfig(lidar=LidarConfig(units=[LidarUnitConfig(
-        name="up_lidar", elevations_deg=elevations, azimuth_step_deg=0.33, translation_m=(0.0, 0.0, 1.84))],
+        name="up_lidar", elevations_deg=elevations, azimuth_step_deg=0.33, translation_m=(0.0, 0.0, height_m))],
         max_range_m=70.0))
 
 
@@ -55,12 +55,13 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--height", type=float, default=1.84, help="the unit's mounting height in metres")
     ap.add_argument("--label-args", default="", help="options of `deltaflow label`, one string (e.g. '--resolution 0.3')")
     ap.add_argument("--override", nargs="*", default=[], help="config overrides of the fine-tuning (key=value)")
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="deltaflow-unseen-rig-"))
     t0 = time.time()
-    rig, dr = hdl32_rig(), DomainRandomisation()
+    rig, dr = hdl32_rig(args.height), DomainRandomisation()
     for split, n, seed, frames in (("train", args.train_logs, args.seed, args.frames), ("heldout", 1, args.seed + 500, 40)):
         simulate_dataset(out / "raw" / split, num_logs=n, num_frames=frames, seed=seed, preset=rig, randomise=dr,
                          progress=False)
