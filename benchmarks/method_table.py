@@ -35,7 +35,7 @@ def main() -> int:
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--models", nargs="+", default=["deltaflow-av2-leaderboard", "deltaflow-cpu-small", "flow4d-local",
-                                                    "deflow-local", "deflowpp-local", "fastflow3d-local",
+                                                    "deflow-local", "deflowpp-local", "fastflow3d-local", "ssf",
                                                     "fastnsf-fast", "fastnsf", "nsfp", "icp-flow-fast",
                                                     "icp-flow"])
     ap.add_argument("--threads", type=int, default=2)

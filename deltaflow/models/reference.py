@@ -21,6 +21,7 @@ from deltaflow.models.networks.deflow import DeFlowConfig
 from deltaflow.models.networks.deflowpp import DeFlowPPConfig
 from deltaflow.models.networks.deltaflow import UNET_DOWNSAMPLE
 from deltaflow.models.networks.fastflow3d import FastFlow3DConfig
+from deltaflow.models.networks.ssf import SSFConfig
 
 # The reference ΔFlow/Flow4D constructors' defaults, used when a checkpoint's config leaves them out.
 REFERENCE_VOXEL_SIZE = (0.2, 0.2, 0.2)
@@ -179,6 +180,37 @@ def deflowpp_from_reference(target: dict, cfg: dict, quirks: list[str]) -> dict:
             "num_iters": int(target.get("num_iters", 2)), "num_frames": 3}
 
 
+def ssf_from_reference(target: dict, cfg: dict, quirks: list[str]) -> dict:
+    """``src.models.SSF``: its constructor reads only ``model.target`` (``ssf.yaml`` sets its own voxel size),
+    with the constructor's defaults (= ours) for what is left out.
+
+    ``grid_feature_size`` is written by the reference trainer from the *global* voxel size and range, and the
+    model's sparse tensor is ``grid_feature_size[::-1]`` (z, y, x) whatever its own voxeliser does: x, y must
+    agree with the model's grid (else the reference's sparse tensor does not match its voxels); a different z
+    changes nothing on a one-cell-high grid (every site has z = 0, which is all a 3×3×3 kernel with stride 2
+    and padding 1 ever reaches), and is noted."""
+    for key, only in (("backbone_option", "simplesparse_unet"), ("decoder_option", "linear")):
+        value = target.get(key, only)
+        if value != only:
+            raise ValueError(f"reference SSF {key} {value!r}: only {only!r} is supported")
+    fields = {key: list(target[key]) for key in ("voxel_size", "point_cloud_range") if key in target}
+    nx, ny, nz = SSFConfig.model_validate(fields).grid_size
+    grid = target.get("grid_feature_size")
+    if grid is None or len(grid) != 3:
+        raise ValueError(f"reference SSF grid_feature_size {grid}: the model needs the trainer's three entries "
+                         f"(cells on x, y, z; its sparse shape is their reverse); the constructor's two-entry "
+                         f"default gives a 2-D sparse shape that its 3-D convs cannot run on")
+    gx, gy, gz = (int(g) for g in grid)
+    if (gx, gy) != (nx, ny) or (gz != nz and nz != 1):
+        raise ValueError(f"grid_feature_size {list(grid)} (from the run's global voxel size and range) disagrees "
+                         f"with SSF's own voxel grid {[nx, ny, nz]} (its voxel_size {fields.get('voxel_size')}): "
+                         f"the reference's sparse tensor does not match its voxels")
+    if gz != nz:
+        quirks.append(f"grid_feature_size {list(grid)}: z from the run's global voxel size, not SSF's {nz} cell; "
+                      f"no effect on a one-cell-high grid")
+    return {"name": "ssf", **fields, "num_frames": 2}
+
+
 # The reference's model name (``cfg.model.name``, lower case) → its translator.
 TRANSLATORS: dict[str, Callable[[dict, dict, list[str]], dict]] = {
     "deltaflow": deltaflow_from_reference,
@@ -186,6 +218,7 @@ TRANSLATORS: dict[str, Callable[[dict, dict, list[str]], dict]] = {
     "deflow": deflow_from_reference,
     "deflowpp": deflowpp_from_reference,
     "fastflow3d": fastflow3d_from_reference,
+    "ssf": ssf_from_reference,
 }
 
 
@@ -212,6 +245,9 @@ PUBLISHED = [
     PublishedConfig("DeFlow / SeFlow AV2 (2 frames, 0.2 m pillars, 512×512, GRU ×4)", {
         "name": "deflow", "voxel_size": (0.2, 0.2, 6.0), "point_cloud_range": (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0),
         "num_frames": 2, "num_iters": 4}),
+    PublishedConfig("SSF AV2 leaderboard (2 frames, 0.2 m pillars, ±51.2 m, 512×512×1)", {
+        "name": "ssf", "voxel_size": (0.2, 0.2, 6.0), "point_cloud_range": (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0),
+        "num_frames": 2}),
     PublishedConfig("FastFlow3D / ZeroFlow AV2 (2 frames, 0.2 m pillars, 512×512)", {
         "name": "fastflow3d", "voxel_size": (0.2, 0.2, 6.0), "point_cloud_range": (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0),
         "num_frames": 2}),

@@ -46,21 +46,25 @@ class SubMConv(_SparseConvBase):
 
 
 class StridedConv(_SparseConvBase):
-    """Strided sparse conv with kernel = stride (the U-Net's down-sampling)."""
+    """Strided sparse conv (the U-Nets' down-sampling): kernel = stride by default; with ``padding`` or a
+    kernel larger than the stride, spconv's regular conv (SSF's k3 s2 p1)."""
 
-    def __init__(self, in_channels, out_channels, kernel_size=2, stride=None, bias=False, ndim=3):
+    def __init__(self, in_channels, out_channels, kernel_size=2, stride=None, bias=False, ndim=3, padding=0):
         super().__init__(in_channels, out_channels, kernel_size, bias, ndim)
         self.stride = _tuple(stride if stride is not None else kernel_size, ndim)
+        self.padding = _tuple(padding, ndim)
 
     def forward(self, x: SparseTensor) -> SparseTensor:
         return get_backend(x.features.device).strided_conv(self, x)
 
 
 class InverseConv(_SparseConvBase):
-    """Inverse of the StridedConv that produced this level: back to exactly its input sites."""
+    """Inverse of the StridedConv that produced this level: back to exactly its input sites. ``stride``:
+    that conv's (default = the kernel), which names the finer level on the spconv backend."""
 
-    def __init__(self, in_channels, out_channels, kernel_size=2, bias=False, ndim=3):
+    def __init__(self, in_channels, out_channels, kernel_size=2, bias=False, ndim=3, stride=None):
         super().__init__(in_channels, out_channels, kernel_size, bias, ndim)
+        self.stride = _tuple(stride if stride is not None else kernel_size, ndim)
 
     def forward(self, x: SparseTensor) -> SparseTensor:
         return get_backend(x.features.device).inverse_conv(self, x)

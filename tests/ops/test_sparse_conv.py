@@ -72,6 +72,25 @@ def test_strided_and_inverse_equal_dense_conv_and_transpose():
     assert torch.allclose(z.features, at(ref_up, x.coords), atol=1e-5)
 
 
+@pytest.mark.parametrize("shape", [(8, 8, 8), (1, 9, 8), (5, 7, 6)])
+def test_padded_strided_conv_and_inverse_equal_dense_conv_and_transpose(shape):
+    """SSF's k3 s2 p1 conv: out(o) = Σ_k W_k · in(2o − 1 + k) at every coarse site some input reaches, on
+    the grid ⌊(n − 1) / 2⌋ + 1 (odd and even axes, and a one-cell axis as SSF's z); its inverse returns
+    to exactly the input sites through the same pairs (a transposed conv read at those sites)."""
+    x = random_sparse(min(150, shape[0] * shape[1] * shape[2]), shape, 4)
+    down, up = StridedConv(4, 6, 3, 2, padding=1), InverseConv(6, 3, 3, stride=2)
+    y = down(x)
+    ref = F.conv3d(dense(x), down.weight.permute(0, 4, 1, 2, 3), stride=2, padding=1)
+    reached = F.max_pool3d((dense(x).abs().sum(1) > 0).float()[:, None], 3, stride=2, padding=1)[:, 0] > 0
+    assert y.spatial_shape == tuple(ref.shape[2:]) and y.coords.shape[0] == int(reached.sum())
+    assert torch.allclose(y.features, at(ref, y.coords), atol=1e-5)
+    z = up(y)
+    assert torch.equal(z.coords, x.coords)
+    pad = [n - ((o - 1) * 2 - 2 + 3) for n, o in zip(shape, y.spatial_shape)]
+    ref_up = F.conv_transpose3d(dense(y), up.weight.permute(4, 0, 1, 2, 3), stride=2, padding=1, output_padding=pad)
+    assert torch.allclose(z.features, at(ref_up, x.coords), atol=1e-5)
+
+
 def brute_subm(x: SparseTensor, weight, kernel):
     """Reference loop: out(p) = Σ_k W_k · in(p + k − centre), for any number of spatial dims."""
     site = {tuple(c.tolist()): i for i, c in enumerate(x.coords)}
@@ -179,12 +198,11 @@ def test_two_threads_give_the_one_thread_result():
 spconv = pytest.importorskip("spconv.pytorch", reason="spconv not installed (test extra)")
 
 
-def test_same_as_spconv_single_thread():
-    """spconv's CPU build is only trusted with one thread (it returns wrong rows with more)."""
+def _on_both_backends(x, run) -> dict:
+    """``run(SparseTensor)`` on the torch and the spconv backend, one thread (spconv's CPU build is only
+    trusted with one: it returns wrong rows with more)."""
     from deltaflow.ops.backend import using_backend
 
-    x = random_sparse(3000, (32, 32, 16), 8, seed=5)
-    layers = [SubMConv(8, 16, 3), StridedConv(16, 16, 2), SubMConv(16, 8, 1, bias=True), InverseConv(8, 4, 2)]
     prev = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -193,14 +211,43 @@ def test_same_as_spconv_single_thread():
             y = SparseTensor(x.features, x.coords, x.spatial_shape, x.batch_size)
             with using_backend(name), warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                for layer in layers:
-                    y = layer(y)
-            order = torch.argsort(y.keys)
-            results[name] = (y.coords[order], y.features[order].detach())
+                results[name] = run(y)
     finally:
         torch.set_num_threads(prev)
+    return results
+
+
+def _sorted(y):
+    order = torch.argsort(y.keys)
+    return y.coords[order], y.features[order].detach()
+
+
+def test_same_as_spconv_single_thread():
+    x = random_sparse(3000, (32, 32, 16), 8, seed=5)
+    layers = [SubMConv(8, 16, 3), StridedConv(16, 16, 2), SubMConv(16, 8, 1, bias=True), InverseConv(8, 4, 2)]
+
+    def run(y):
+        for layer in layers:
+            y = layer(y)
+        return _sorted(y)
+    results = _on_both_backends(x, run)
     assert torch.equal(results["torch"][0], results["spconv"][0])
     assert torch.allclose(results["torch"][1], results["spconv"][1], atol=1e-5)
+
+
+def test_padded_strided_conv_same_as_spconv_single_thread():
+    x = random_sparse(600, (1, 33, 32), 8, seed=6)     # SSF's one-cell-high grid
+    layers = [SubMConv(8, 8, 3), StridedConv(8, 16, 3, 2, padding=1), SubMConv(16, 16, 3),
+              StridedConv(16, 16, 3, 2, padding=1), InverseConv(16, 8, 3, stride=2), InverseConv(8, 4, 3, stride=2)]
+
+    def run(y):
+        coarse = layers[3](layers[2](layers[1](layers[0](y))))
+        out = layers[5](layers[4](coarse))
+        return (*_sorted(coarse), out.coords, out.features.detach())
+    results = _on_both_backends(x, run)
+    t, s = results["torch"], results["spconv"]
+    assert torch.equal(t[0], s[0]) and torch.equal(t[2], s[2]) and torch.equal(t[2], x.coords)
+    assert torch.allclose(t[1], s[1], atol=1e-5) and torch.allclose(t[3], s[3], atol=1e-5)
 
 
 @pytest.mark.parametrize("layer", ["subm", "down", "up"])

@@ -28,7 +28,8 @@ class SubmMap:
 
 @dataclass
 class DownMap:
-    """Pairs of a strided conv with kernel == stride: every input row feeds exactly one output row."""
+    """Pairs of a strided conv (kernel == stride: every input row feeds exactly one output row; a padded or
+    overlapping kernel: an input row may feed several)."""
 
     in_idx: list[torch.Tensor]   # per kernel offset: input rows
     out_idx: list[torch.Tensor]  # per kernel offset: output rows
@@ -105,13 +106,18 @@ def subm_map(x: SparseTensor, kernel_size: tuple[int, ...]) -> SubmMap:
     return m
 
 
-def down_map(x: SparseTensor, kernel_size: tuple[int, ...], stride: tuple[int, ...]) -> DownMap:
-    """Kernel map of a strided conv whose kernel equals its stride (each input → one output)."""
-    key = ("down", x.level, tuple(kernel_size), tuple(stride))
+def down_map(x: SparseTensor, kernel_size: tuple[int, ...], stride: tuple[int, ...],
+             padding: tuple[int, ...] | None = None) -> DownMap:
+    """Kernel map of a strided conv: kernel == stride without padding (each input → one output), else
+    spconv's general rule (``padded_down_map``)."""
+    padding = tuple(padding) if padding is not None else (0,) * len(kernel_size)
+    key = ("down", x.level, tuple(kernel_size), tuple(stride)) + ((padding,) if any(padding) else ())
     if key in x.cache.maps:
         return x.cache.maps[key]
-    if tuple(kernel_size) != tuple(stride):
-        raise NotImplementedError(f"strided conv needs kernel == stride, got {kernel_size} / {stride}")
+    if tuple(kernel_size) != tuple(stride) or any(padding):
+        m = padded_down_map(x, kernel_size, stride, padding)
+        _remember_down(x, key, m, kernel_size, stride)
+        return m
     s = torch.tensor(stride, device=x.coords.device)
     out_shape = tuple((n - k) // st + 1 for n, k, st in zip(x.spatial_shape, kernel_size, stride))
     coarse = x.coords.clone()
@@ -131,11 +137,41 @@ def down_map(x: SparseTensor, kernel_size: tuple[int, ...], stride: tuple[int, .
     out_idx = [inverse[i] for i in torch.split(order, counts.tolist())]
     m = DownMap(in_idx, out_idx, coords_from_keys(out_keys, out_shape), out_shape, x.coords, x.spatial_shape,
                 x.level)
+    _remember_down(x, key, m, kernel_size, stride)
+    return m
+
+
+def _remember_down(x: SparseTensor, key: tuple, m: DownMap, kernel_size, stride) -> None:
     x.cache.maps[key] = m
     # The inverse conv of the coarse level finds the map under the coarse level's name.
     coarse_level = tuple(l * st for l, st in zip(x.level, stride))
     x.cache.maps[("up", coarse_level, tuple(kernel_size))] = m
-    return m
+
+
+def padded_down_map(x: SparseTensor, kernel_size: tuple[int, ...], stride: tuple[int, ...],
+                    padding: tuple[int, ...]) -> DownMap:
+    """spconv's regular sparse conv: ``out(o) = Σ_k W_k · in(o·s − p + k)`` on the output grid
+    ``⌊(n + 2p − K) / s⌋ + 1`` per axis; the output sites are every o that some input reaches, sorted by
+    key (spconv's own row order differs; no value depends on it). Per kernel offset k (row-major), an
+    input site i feeds o = (i + p − k) / s where that is a whole number inside the output grid."""
+    dev = x.coords.device
+    out_shape = tuple((n + 2 * p - k) // s + 1 for n, k, s, p in zip(x.spatial_shape, kernel_size, stride, padding))
+    cells = x.coords[:, 1:]
+    s_t = torch.tensor(stride, device=dev)
+    hi = torch.tensor(out_shape, device=dev)
+    rows_k, coarse_k = [], []
+    for offset in itertools.product(*[range(k) for k in kernel_size]):
+        shifted = cells + torch.tensor([p - k for p, k in zip(padding, offset)], device=dev)
+        o = torch.div(shifted, s_t, rounding_mode="floor")
+        ok = ((shifted - o * s_t) == 0).all(dim=1) & (o >= 0).all(dim=1) & (o < hi).all(dim=1)
+        rows = torch.nonzero(ok).squeeze(1)
+        rows_k.append(rows)
+        coarse_k.append(torch.cat([x.coords[rows, :1], o[rows]], dim=1))
+    sizes = [int(r.numel()) for r in rows_k]
+    out_keys, inverse = torch.unique(linear_keys(torch.cat(coarse_k), out_shape), sorted=True, return_inverse=True)
+    out_idx = list(torch.split(inverse, sizes))
+    return DownMap(rows_k, out_idx, coords_from_keys(out_keys, out_shape), out_shape, x.coords, x.spatial_shape,
+                   x.level)
 
 
 def inverse_map(x: SparseTensor, kernel_size: tuple[int, ...]) -> DownMap:

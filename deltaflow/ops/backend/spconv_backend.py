@@ -27,6 +27,7 @@ def _twin(module, kind: str, ndim: int, indice_key: str | None):
                   algo=spconv.ConvAlgo.Native)
         if kind == "down":
             kw["stride"] = module.stride
+            kw["padding"] = getattr(module, "padding", 0)
         twin = cls(c_in, c_out, **kw).to(module.weight.device)
         module.__dict__["_spconv_twin"] = twin  # not a registered submodule: no duplicate state_dict keys
     twin.weight = module.weight
@@ -60,5 +61,5 @@ class SpconvBackend:
 
     def inverse_conv(self, module, x: SparseTensor) -> SparseTensor:
         twin = _twin(module, "up", len(x.spatial_shape), _key("down", x.level))
-        fine = tuple(l // s for l, s in zip(x.level, module.kernel_size))
+        fine = tuple(l // s for l, s in zip(x.level, module.stride))
         return self._wrap(twin(self._spconv_tensor(x)), x, fine)

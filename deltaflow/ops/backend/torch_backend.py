@@ -4,7 +4,9 @@ Weights use spconv's layout ``[C_out, k_0, …, k_{D−1}, C_in]`` so published 
 are. Semantics (checked against spconv in tests): submanifold conv is a centred cross-correlation,
 ``out(p) = Σ_k W_k · in(p + k − centre)``; a strided conv with kernel = stride sends ``in(p)`` to
 ``out(⌊p/s⌋)`` through ``W_{p mod s}``; its inverse sends ``in(o)`` back to every fine site p with
-``⌊p/s⌋ = o`` through ``W_{p mod s}``. A 1×1×1 conv multiplies by ``weight.view(C_in, C_out)`` — a
+``⌊p/s⌋ = o`` through ``W_{p mod s}``; a padded strided conv (kernel K, stride s, padding p) is spconv's
+``out(o) = Σ_k W_k · in(o·s − p + k)``, and its inverse sends ``in(o)`` back through the same pairs and
+``W_k``. A 1×1×1 conv multiplies by ``weight.view(C_in, C_out)`` — a
 reshape, not a transpose — exactly as spconv does.
 """
 from __future__ import annotations
@@ -271,9 +273,11 @@ class TorchBackend:
 
     def strided_conv(self, module, x: SparseTensor) -> SparseTensor:
         w = module.weight
-        m = down_map(x, module.kernel_size, module.stride)
+        padding = getattr(module, "padding", None)
+        m = down_map(x, module.kernel_size, module.stride, padding)
         n_in, n_out = x.features.shape[0], m.out_coords.shape[0]
-        plan = _plan(x, ("down", x.level, tuple(module.kernel_size)), m.in_idx, m.out_idx, n_in, n_out)
+        extra = (tuple(module.stride), tuple(padding)) if padding is not None and any(padding) else ()
+        plan = _plan(x, ("down", x.level, tuple(module.kernel_size)) + extra, m.in_idx, m.out_idx, n_in, n_out)
         out = planned_conv(x.features, _per_offset(w), plan)
         x.cache.pair_log.append((m.num_pairs(), w.shape[-1], w.shape[0]))
         if module.bias is not None:
