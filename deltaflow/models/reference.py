@@ -16,12 +16,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from deltaflow.models.blocks.pillars import PILLAR_CHANNELS
 from deltaflow.models.config import GridConfig
 from deltaflow.models.networks.deflow import DeFlowConfig
 from deltaflow.models.networks.deflowpp import DeFlowPPConfig
 from deltaflow.models.networks.deltaflow import UNET_DOWNSAMPLE
 from deltaflow.models.networks.fastflow3d import FastFlow3DConfig
 from deltaflow.models.networks.ssf import SSFConfig
+from deltaflow.models.networks.voteflow import VOLUME_CHANNELS, VoteFlowConfig
 
 # The reference ΔFlow/Flow4D constructors' defaults, used when a checkpoint's config leaves them out.
 REFERENCE_VOXEL_SIZE = (0.2, 0.2, 0.2)
@@ -211,6 +213,40 @@ def ssf_from_reference(target: dict, cfg: dict, quirks: list[str]) -> dict:
     return {"name": "ssf", **fields, "num_frames": 2}
 
 
+# ``src.models.VoteFlow`` constructor argument → our VoteFlowConfig field.
+VOTEFLOW_FIELDS = {"using_voting": "use_voting", "m": "src_neighbours", "n": "dst_candidates",
+                   "use_ball_query": "use_ball_query", "nframes": "vote_range_frames",
+                   "decoder_layers": "decoder_layers", "vol_conv_hidden_dim": "vol_conv_hidden_dim"}
+# Constructor arguments that fix what the U-Net already is (it asserts 32 input channels and gives 64).
+VOTEFLOW_FIXED = {"input_channels": PILLAR_CHANNELS, "output_channels": VOLUME_CHANNELS}
+
+
+def voteflow_from_reference(target: dict, cfg: dict, quirks: list[str]) -> dict:
+    """``src.models.VoteFlow``. Its constructor swallows unknown keyword arguments (``**kwargs``): keys of the
+    upstream VoteFlow config it never reads (``decoder``, ``use_bn_in_vol``, ``use_separate_feats_voting``…)
+    are noted, not used. A key left out takes our default, the constructor default of OpenSceneFlow's
+    ``conf/model/voteflow.yaml`` (m 8, n 128, decoder_layers 1: its older constructor defaults n 64 /
+    decoder_layers 1, the newer 128 / 4; a wrong decoder_layers fails the strict load by name)."""
+    for key, want in VOTEFLOW_FIXED.items():
+        if key in target and int(target[key]) != want:
+            raise ValueError(f"reference VoteFlow {key} {target[key]}: only {want} is supported (the FastFlow3D "
+                             f"U-Net takes 32 channels per frame and gives 64)")
+    out = pillar_grid_fields(VoteFlowConfig, target, cfg, quirks)
+    for ref_key, ours in VOTEFLOW_FIELDS.items():
+        if ref_key in target:
+            out[ours] = target[ref_key]
+    missing = [k for k in ("m", "n", "decoder_layers") if k not in target]
+    if missing:
+        quirks.append(f"VoteFlow {', '.join(missing)} not in the checkpoint's cfg: taken as "
+                      f"conf/model/voteflow.yaml's (m 8, n 128, decoder_layers 1)")
+    known = set(VOTEFLOW_FIELDS) | set(VOTEFLOW_FIXED) | {"_target_", "voxel_size", "point_cloud_range",
+                                                          "grid_feature_size"}
+    ignored = sorted(set(target) - known)
+    if ignored:
+        quirks.append(f"VoteFlow cfg keys {ignored}: not read by the reference constructor (**kwargs), ignored")
+    return {"name": "voteflow", **out, "num_frames": 2}
+
+
 # The reference's model name (``cfg.model.name``, lower case) → its translator.
 TRANSLATORS: dict[str, Callable[[dict, dict, list[str]], dict]] = {
     "deltaflow": deltaflow_from_reference,
@@ -219,6 +255,7 @@ TRANSLATORS: dict[str, Callable[[dict, dict, list[str]], dict]] = {
     "deflowpp": deflowpp_from_reference,
     "fastflow3d": fastflow3d_from_reference,
     "ssf": ssf_from_reference,
+    "voteflow": voteflow_from_reference,
 }
 
 
@@ -248,6 +285,10 @@ PUBLISHED = [
     PublishedConfig("SSF AV2 leaderboard (2 frames, 0.2 m pillars, ±51.2 m, 512×512×1)", {
         "name": "ssf", "voxel_size": (0.2, 0.2, 6.0), "point_cloud_range": (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0),
         "num_frames": 2}),
+    PublishedConfig("VoteFlow AV2 (voteflow_best.ckpt: 2 frames, 0.2 m pillars, 512×512, m 8, n 128)", {
+        "name": "voteflow", "voxel_size": (0.2, 0.2, 6.0), "point_cloud_range": (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0),
+        "num_frames": 2, "src_neighbours": 8, "dst_candidates": 128, "use_voting": True, "use_ball_query": False,
+        "vote_range_frames": 1}),
     PublishedConfig("FastFlow3D / ZeroFlow AV2 (2 frames, 0.2 m pillars, 512×512)", {
         "name": "fastflow3d", "voxel_size": (0.2, 0.2, 6.0), "point_cloud_range": (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0),
         "num_frames": 2}),

@@ -62,3 +62,26 @@ def hough_votes(feats: torch.Tensor, voxels_src: torch.Tensor, voxels_dst: torch
     rows = feats[b_i, src_c[b_i, l_i, j_i], k_i]                     # (V, C), differentiable
     vol = feats.new_zeros(B * L * h * w, C).index_add(0, cell, rows)
     return vol.view(B, L, h, w, C).permute(0, 1, 4, 2, 3)
+
+
+def hough_votes_pooled(feats: torch.Tensor, voxels_src: torch.Tensor, voxels_dst: torch.Tensor,
+                       idxs_src: torch.Tensor, idxs_dst: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """``hough_votes``, computed the cheap way when the queries' neighbours overlap (VoteFlow: every pillar
+    gathers its m nearest pillars' votes): each source point's own votes first, (B, P, C, h, w) images, then
+    each query's volume as the sum, neighbour j = 0, 1, … in turn, of its neighbours' images (a neighbour < 0
+    or ≥ P adds nothing). Same definition, m times fewer scattered votes; the float sums group per source point
+    (the CUDA op's ``atomicAdd`` order is unspecified anyway). Differentiable in ``feats``."""
+    B, P = feats.shape[:2]
+    own_idx = torch.arange(P, device=feats.device).view(1, P, 1).expand(B, P, 1)
+    own = hough_votes(feats, voxels_src, voxels_dst, own_idx, idxs_dst, h, w)      # (B, P, C, h, w)
+    src = _as_index(idxs_src)                                                      # (B, L, m)
+    ok = (src >= 0) & (src < P)
+    src = torch.where(ok, src, torch.zeros_like(src))
+    bidx = torch.arange(B, device=feats.device).view(B, 1)
+    vol = None
+    for j in range(src.shape[2]):
+        term = own[bidx, src[:, :, j]] * ok[:, :, j, None, None, None].to(own.dtype)
+        vol = term if vol is None else vol + term
+    if vol is None:
+        return own.new_zeros((B, src.shape[1]) + own.shape[2:])
+    return vol

@@ -84,3 +84,26 @@ def test_equals_the_kernel_on_random_inputs():
     ours = hough_votes(*(torch.from_numpy(a) for a in (feats, vs, vd, isrc, idst)), h=h, w=w).numpy()
     ref = _kernel_loop(feats, vs, vd, isrc, idst, h, w)
     assert np.abs(ours - ref).max() < 1e-5 and np.count_nonzero(ref) > 20
+
+
+def test_pooled_votes_equal_the_direct_definition():
+    from deltaflow.ops.hough import hough_votes_pooled
+
+    feats, vs, vd, isrc, idst = _case()
+    direct = hough_votes(feats.detach(), vs, vd, isrc, idst, 5, 5)
+    assert torch.equal(hough_votes_pooled(feats.detach(), vs, vd, isrc, idst, 5, 5), direct)
+    # random inputs with missing neighbours, negative cells and out-of-volume bins; and the same gradient
+    rng = np.random.default_rng(1)
+    B, P, Q, L, m, n, C, h, w = 2, 12, 15, 12, 4, 5, 2, 7, 9
+    f = torch.from_numpy(rng.normal(size=(B, P, n, C)).astype(np.float32)).requires_grad_()
+    vs = torch.from_numpy(rng.integers(-1, 8, size=(B, P, 2)).astype(np.float32))
+    vd = torch.from_numpy(rng.integers(-1, 8, size=(B, Q, 2)).astype(np.float32))
+    isrc = torch.from_numpy(rng.integers(-1, P, size=(B, L, m)).astype(np.float32))
+    idst = torch.from_numpy(rng.integers(-1, Q, size=(B, P, n)).astype(np.float32))
+    a = hough_votes(f, vs, vd, isrc, idst, h, w)
+    b = hough_votes_pooled(f, vs, vd, isrc, idst, h, w)
+    assert torch.allclose(a, b, atol=1e-6) and torch.count_nonzero(a) > 20
+    g = torch.randn_like(a)
+    ga, = torch.autograd.grad((a * g).sum(), f)
+    gb, = torch.autograd.grad((b * g).sum(), f)
+    assert torch.allclose(ga, gb, atol=1e-5)
