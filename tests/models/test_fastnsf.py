@@ -24,12 +24,14 @@ def test_nearest_distance_by_hand_and_its_gradient():
 
 
 def test_presets_hold_the_published_settings_and_nothing_trains():
-    model = deltaflow.load("fastnsf", device="cpu")
+    model = deltaflow.load("fastnsf-published", device="cpu")
     c = model.config
     assert isinstance(model, FastNSF)
     assert (c.filter_size, c.layer_size, c.iterations, c.lr, c.min_delta, c.early_patience, c.max_points) == (
         128, 8, 5000, 8e-3, 5e-5, 30, None)
     assert sum(p.numel() for p in model.parameters()) == 0
+    default = deltaflow.load("fastnsf", device="cpu").config      # the same, fitted to 16,384 points a frame
+    assert default.model_dump() == c.model_copy(update={"max_points": 16384}).model_dump()
     fast = deltaflow.load("fastnsf-fast", device="cpu").config
     assert (fast.max_points, fast.early_patience) == (8192, 10)
     with pytest.raises(ValueError, match="two-frame method"):

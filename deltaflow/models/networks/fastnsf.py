@@ -15,9 +15,10 @@ trilinearly. Here d is the exact nearest-neighbour distance from the losses' KD-
 and a 15 s transform on this host per sample, a quarter of the one-minute budget). The gradient is the unit
 vector from the nearest point, as the grid's is away from its cell boundaries.
 
-On a CPU the published settings cost about 0.5–1 s per iteration on a 100k-point pair; ``fastnsf-fast``
-fits the prior to 8192 random points of each frame (it still predicts every point) and stops after 10
-iterations without progress.
+On a CPU the published settings cost about 0.5–1 s per iteration on a 100k-point pair (preset
+``fastnsf-published``, 277 s on one thread); the ``fastnsf`` preset fits the prior to 16,384 random points of
+each frame (it still predicts every point: 54 s, and on the real AV2 pair a closer fit), ``fastnsf-fast`` to
+8192 and stops after 10 iterations without progress.
 """
 from __future__ import annotations
 
