@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from deltaflow.cli.preprocess import SHARD_HELP, TRUST_POSES_HELP
+from deltaflow.cli.preprocess_scene_args import (add_dataroot_arguments, add_label_and_run_arguments,
+                                              label_options, run_preprocess)
 
 NUSCENES_DESCRIPTION = """\
 A nuScenes dataroot (JSON tables + LIDAR_TOP .pcd.bin) -> OUT/<split>/<scene>.h5 per scene of the
@@ -27,40 +27,15 @@ example:
 
 
 def register_nuscenes(sub) -> None:
-    from deltaflow.data.ground import GROUND_METHODS
-
     n = sub.add_parser("nuscenes", help="a nuScenes dataroot (v1.0-mini or v1.0-trainval tables, LIDAR_TOP sweeps)",
                        description=NUSCENES_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
-    n.add_argument("dataroot", type=Path, help="the folder holding samples/, sweeps/ and v1.0-*/")
-    n.add_argument("out_dir", type=Path, help="output folder: <split>/<scene>.h5 and each split's index pickles")
-    n.add_argument("--version", required=True, choices=["v1.0-mini", "v1.0-trainval"], help="the table version")
-    n.add_argument("--split", choices=["train", "val"], default=None, help="one official split (default both)")
-    n.add_argument("--workers", type=int, default=1, help="processes (one scene each)")
-    n.add_argument("--ground", choices=[g for g in GROUND_METHODS if g != "auto"], default="linefit",
-                   help="ground points: linefit (default, the reference's), a RANSAC plane per frame, or none")
-    n.add_argument("--ground-threshold", type=float, default=0.3, help="metres (default 0.3)")
-    n.add_argument("--box-scale", type=float, default=1.1,
-                   help="factor on box length and width for the point-in-box test (default 1.1, the reference's)")
-    n.add_argument("--min-box-points", type=int, default=5,
-                   help="points in boxes with at most this many lidar points are not valid (default 5)")
-    n.add_argument("--keep-ego-returns", action="store_true", help="keep returns off the ego's own roof")
-    n.add_argument("--overwrite", action="store_true", help="rewrite scenes that are already complete")
-    n.add_argument("--trust-poses", action="store_true", help=TRUST_POSES_HELP)
-    n.add_argument("--shard", default="0/1", metavar="I/N", help=SHARD_HELP)
-    n.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_dataroot_arguments(n, version_required=True)
+    add_label_and_run_arguments(n, ego_returns_help="keep returns off the ego's own roof")
     n.set_defaults(func=_run_nuscenes)
 
 
 def _run_nuscenes(args: argparse.Namespace) -> int:
     from deltaflow.data.nuscenes.flow import NuScenesGTOptions
-    from deltaflow.data.ingest.driver import parse_shard
     from deltaflow.data.nuscenes.preprocess import preprocess_nuscenes
 
-    options = NuScenesGTOptions(ground=args.ground, ground_threshold_m=args.ground_threshold,
-                                box_scale_lw=args.box_scale, min_box_points=args.min_box_points,
-                                remove_ego_returns=not args.keep_ego_returns)
-    summary = preprocess_nuscenes(args.dataroot, args.out_dir, args.version, split=args.split, workers=args.workers, trust_poses=args.trust_poses,
-                                  shard=parse_shard(args.shard),
-                                  options=options, overwrite=args.overwrite, progress=not args.no_progress)
-    print(summary)
-    return 0 if summary.ok else 1
+    return run_preprocess(preprocess_nuscenes, args, NuScenesGTOptions(**label_options(args)))

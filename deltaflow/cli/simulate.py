@@ -1,11 +1,11 @@
-"""``deltaflow simulate OUT_DIR --logs K --frames F --seed S [--preset NAME] [--format av2|waymo|waymo-v2|nuscenes|kitti]``: synthetic logs."""
+"""``deltaflow simulate OUT_DIR --logs K --frames F --seed S [--preset NAME] [--format av2|waymo|waymo-v2|nuscenes|truckscenes|kitti]``: synthetic logs."""
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-FORMATS = ["av2", "waymo", "waymo-v2", "nuscenes", "kitti"]
-DEFAULT_PRESET = {"av2": "av2", "waymo": "waymo", "waymo-v2": "waymo", "nuscenes": "av2", "kitti": "hdl64"}
+FORMATS = ["av2", "waymo", "waymo-v2", "nuscenes", "truckscenes", "kitti"]
+DEFAULT_PRESET = {"av2": "av2", "waymo": "waymo", "waymo-v2": "waymo", "nuscenes": "av2", "truckscenes": "av2", "kitti": "hdl64"}
 
 
 def register(subparsers) -> None:
@@ -18,7 +18,9 @@ def register(subparsers) -> None:
                     "cuboids, map). OUT_DIR is what `deltaflow preprocess av2` takes. Sweeps are 100 ms apart. "
                     "--format waymo writes Waymo Open v1.4 scene-flow TFRecords instead (`deltaflow preprocess waymo`); "
                     "--format nuscenes a nuScenes dataroot (JSON tables, samples/ and sweeps/ LIDAR_TOP .pcd.bin at "
-                    "20 Hz, keyframes with boxes at 2 Hz; `deltaflow preprocess nuscenes`); --format kitti SemanticKITTI "
+                    "20 Hz, keyframes with boxes at 2 Hz; `deltaflow preprocess nuscenes`); --format truckscenes a MAN "
+                    "TruckScenes dataroot (LIDAR_LEFT and LIDAR_RIGHT .pcd at 10 Hz, keyframes with boxes at 2 Hz; "
+                    "`deltaflow preprocess truckscenes`); --format kitti SemanticKITTI "
                     "sequences (OUT_DIR/00, 01, …: velodyne/, labels/, cam0 poses.txt, calib.txt, times.txt; "
                     "`deltaflow preprocess kitti`).")
     p.add_argument("out_dir", type=Path, help="folder to write the raw logs to (one AV2-layout folder per log)")
@@ -30,11 +32,12 @@ def register(subparsers) -> None:
                         "(segment-<id>_with_camera_labels.tfrecord, TOP LiDAR range images, flow labels, boxes); "
                         "waymo-v2: the same in the v2 Parquet layout (<tag>/<id>.parquet, flow in lidar_flow/); "
                         "nuscenes: a nuScenes dataroot, --logs scenes of --frames sweeps at 20 Hz each (every 10th a "
-                        "keyframe), the preset's street seen by an HDL-32E-like LIDAR_TOP; kitti: SemanticKITTI "
+                        "keyframe), the preset's street seen by an HDL-32E-like LIDAR_TOP; truckscenes: a MAN TruckScenes "
+                        "dataroot, --logs scenes of --frames 10 Hz sweeps of two side LiDARs (every 5th a keyframe); kitti: SemanticKITTI "
                         "sequences in KITTI's conventions (camera-frame poses, Tr in calib.txt, moving classes "
                         "252-259), the hdl64 preset by default")
     p.add_argument("--version", default="v1.0-mini", choices=["v1.0-mini", "v1.0-trainval"],
-                   help="--format nuscenes: the table version to write; scenes take its official scene names, "
+                   help="--format nuscenes/truckscenes: the table version to write; scenes take its official scene names, "
                         "train and val alternately (default v1.0-mini)")
     p.add_argument("--preset", default=None, choices=list_presets(),
                    help="LiDAR rig and scene (default: av2; waymo for --format waymo, hdl64 for --format kitti)")
@@ -61,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
         return _run_waymo(args)
     if args.format == "nuscenes":
         return _run_nuscenes(args)
+    if args.format == "truckscenes":
+        return _run_truckscenes(args)
     if args.format == "kitti":
         return _run_kitti(args)
     dirs = simulate_dataset(args.out_dir, args.logs, args.frames, seed=args.seed, preset=args.preset,
@@ -96,15 +101,29 @@ def _run_waymo(args: argparse.Namespace) -> int:
 def _run_nuscenes(args: argparse.Namespace) -> int:
     from deltaflow.sim.nuscenes_writer import KEYFRAME_EVERY, SWEEP_INTERVAL_US, simulate_nuscenes
 
+    return _run_scene_dataroot(args, simulate_nuscenes, "nuScenes", "LIDAR_TOP sweeps", SWEEP_INTERVAL_US,
+                               KEYFRAME_EVERY, no_distortion_why="nuScenes has no per-point times")
+
+
+def _run_truckscenes(args: argparse.Namespace) -> int:
+    from deltaflow.sim.truckscenes_writer import KEYFRAME_EVERY, LIDARS, SWEEP_INTERVAL_US, simulate_truckscenes
+
+    return _run_scene_dataroot(args, simulate_truckscenes, "TruckScenes", f"sweeps of {' + '.join(LIDARS)}",
+                               SWEEP_INTERVAL_US, KEYFRAME_EVERY, no_distortion_why="the sweeps are written deskewed")
+
+
+def _run_scene_dataroot(args: argparse.Namespace, simulate, dataset: str, sweeps_what: str, sweep_interval_us: int,
+                        keyframe_every: int, no_distortion_why: str) -> int:
+    """--format nuscenes / truckscenes: ``simulate`` writes a dataroot of scenes with keyframes."""
     if args.motion_distortion:
-        raise ValueError("--format nuscenes: --motion-distortion is not supported (nuScenes has no per-point times)")
-    root, logs = simulate_nuscenes(args.out_dir, args.logs, args.frames, seed=args.seed, preset=args.preset,
-                                   version=args.version, progress=not args.no_progress)
-    print(f"wrote {len(logs)} nuScenes scene(s) × {args.frames} LIDAR_TOP sweeps ({SWEEP_INTERVAL_US / 1000:.0f} ms "
-          f"apart, a keyframe every {KEYFRAME_EVERY}; street of preset {args.preset}) to {root} ({args.version}):")
+        raise ValueError(f"--format {args.format}: --motion-distortion is not supported ({no_distortion_why})")
+    root, logs = simulate(args.out_dir, args.logs, args.frames, seed=args.seed, preset=args.preset,
+                          version=args.version, progress=not args.no_progress)
+    print(f"wrote {len(logs)} {dataset} scene(s) × {args.frames} {sweeps_what} ({sweep_interval_us / 1000:.0f} ms "
+          f"apart, a keyframe every {keyframe_every}; street of preset {args.preset}) to {root} ({args.version}):")
     for log in logs:
         print(f"  {log.log_id}")
-    print(f"next: deltaflow preprocess nuscenes {root} <H5_DIR> --version {args.version}")
+    print(f"next: deltaflow preprocess {args.format} {root} <H5_DIR> --version {args.version}")
     return 0
 
 

@@ -19,13 +19,12 @@ from typing import Callable
 import numpy as np
 
 import deltaflow
-from deltaflow.data import schema
 from deltaflow.data.checks import check_coordinates, sweep_timing
 from deltaflow.data.ground import GroundFit, resolve_ground_method
 from deltaflow.data.ingest.attrs import LogAttrs
 from deltaflow.data.ingest.frames import TIME_UNITS, Frame, LogPlan
 from deltaflow.data.ingest.writer import LogResult, write_log
-from deltaflow.data.nuscenes.flow import NuScenesGTOptions, compute_flow_labels, ego_return_mask
+from deltaflow.data.nuscenes.flow import NuScenesGTOptions, ego_return_mask, keyframe_pair_labels
 from deltaflow.data.nuscenes.tables import Box, NuScenesError, Sweep, read_pcd_bin, sensor_to_ego
 
 FRAME_RATE_HZ = 10.0
@@ -104,25 +103,14 @@ def convert_scene(plan: ScenePlan, out_path: str | Path, options: NuScenesGTOpti
         for s in sweeps:
             yield Frame(read_frame(s, options), s.world_SE3_ego, data=s)
 
-    def labels(cur: Frame, nxt: Frame, arrays: dict) -> dict | None:
-        """Keyframes only (nuScenes annotates 2 Hz); the frames between get no pair datasets at all."""
-        sweep, nxt_sweep = cur.data, nxt.data
-        if not sweep.is_key_frame:
-            return None
-        labels = compute_flow_labels(cur.points, sweep.world_SE3_ego, nxt_sweep.world_SE3_ego, sweep.timestamp_us,
-                                     nxt_sweep.timestamp_us, plan.boxes.get(sweep.sample_token, []),
-                                     plan.instance_ids, options)
-        return {schema.FLOW: labels["flow"], schema.FLOW_IS_VALID: labels["is_valid"],
-                schema.FLOW_CATEGORY: labels["category"], schema.FLOW_INSTANCE: labels["instance"],
-                schema.EVAL_MASK: ~arrays[schema.GROUND_MASK]}
-
     attrs = LogAttrs(source=f"nuscenes-{plan.version}:{plan.name}", gt_options=options.model_dump_json(),
                      source_num_sweeps=len(plan.sweeps), frame_rate_hz=FRAME_RATE_HZ, has_eval_mask=True,
                      extra={ATTR_TIMESTAMP_UNIT: "us", ATTR_SPLIT: plan.split,
                             "deltaflow_version": deltaflow.__version__})
     log = LogPlan(where=where, error=NuScenesError, stamps=stamps, keys=stamps, names=[s.path.name for s in sweeps],
                   time_unit="us", attrs=attrs, frames=frames,
-                  ground=GroundFit(method, options.ground_threshold_m, vary_seed=False), labels=labels,
+                  ground=GroundFit(method, options.ground_threshold_m, vary_seed=False),
+                  labels=keyframe_pair_labels(plan.boxes, plan.instance_ids, options),
                   check_points=lambda i: read_frame(sweeps[i], options),
                   poses=np.stack([s.world_SE3_ego for s in sweeps]), timing=timing)
     return write_log(log, out_path, trust_poses=trust_poses, on_frame=on_frame)

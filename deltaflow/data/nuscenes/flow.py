@@ -22,6 +22,7 @@ from scipy.spatial.transform import Rotation
 
 from deltaflow.categories import CATEGORY_TO_INDEX
 from deltaflow.config import StrictModel
+from deltaflow.data import schema
 from deltaflow.data.point_index import PointGrid
 from deltaflow.data.nuscenes.tables import Box
 from deltaflow.geometry import inverse_se3, relative_pose, transform_points
@@ -119,3 +120,20 @@ def compute_flow_labels(points_ego0: np.ndarray, world_SE3_ego0: np.ndarray, wor
         motion = ego1_SE3_world @ pose1 @ inverse_se3(box.world_SE3_box) @ world_SE3_ego0   # ego0 → ego1
         p1[inside] = transform_points(motion, p0[inside])
     return {"flow": (p1 - p0).astype(np.float32), "is_valid": valid, "category": category, "instance": instance}
+
+
+def keyframe_pair_labels(boxes: dict[str, list[Box]], instance_ids: dict[str, int], options: NuScenesGTOptions):
+    """The ``labels`` of a :class:`~deltaflow.data.ingest.frames.LogPlan` whose frames carry their keyframe
+    sweep in ``data`` (nuScenes and TruckScenes): keyframes only, as they annotate 2 Hz; the frames between
+    get no pair datasets at all. ``boxes``: keyframe sample token → its boxes."""
+    def labels(cur, nxt, arrays: dict) -> dict | None:
+        sweep, nxt_sweep = cur.data, nxt.data
+        if not sweep.is_key_frame:
+            return None
+        out = compute_flow_labels(cur.points, sweep.world_SE3_ego, nxt_sweep.world_SE3_ego, sweep.timestamp_us,
+                                  nxt_sweep.timestamp_us, boxes.get(sweep.sample_token, []), instance_ids, options)
+        return {schema.FLOW: out["flow"], schema.FLOW_IS_VALID: out["is_valid"],
+                schema.FLOW_CATEGORY: out["category"], schema.FLOW_INSTANCE: out["instance"],
+                schema.EVAL_MASK: ~arrays[schema.GROUND_MASK]}
+
+    return labels

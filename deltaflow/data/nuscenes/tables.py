@@ -76,60 +76,67 @@ class Box:
     next_timestamp_us: int | None
 
 
-def _pose(record: dict, table: str, where: Path) -> np.ndarray:
+def _pose(record: dict, table: str, where: Path, error: type[ValueError] = NuScenesError) -> np.ndarray:
     try:
         q = np.asarray(record["rotation"], dtype=np.float64)
         t = np.asarray(record["translation"], dtype=np.float64)
         if q.shape != (4,) or t.shape != (3,) or not (np.isfinite(q).all() and np.isfinite(t).all()):
             raise ValueError
     except (TypeError, ValueError):
-        raise NuScenesError(f"{where}: {table} record {record.get('token')}: rotation must be 4 numbers (w, x, y, z) "
+        raise error(f"{where}: {table} record {record.get('token')}: rotation must be 4 numbers (w, x, y, z) "
                             f"and translation 3, got {record.get('rotation')!r}, {record.get('translation')!r}") from None
     norm = float(np.linalg.norm(q))
     if abs(norm - 1.0) > 1e-3:
-        raise NuScenesError(f"{where}: {table} record {record['token']}: rotation quaternion has norm {norm:.6f}, not 1")
+        raise error(f"{where}: {table} record {record['token']}: rotation quaternion has norm {norm:.6f}, not 1")
     return se3_from_rt(quat_to_rotation(*(q / norm)), t)
 
 
 class NuScenesTables:
-    """The tables of ``dataroot/version`` (loaded once; records by token)."""
+    """The tables of ``dataroot/version`` (loaded once; records by token). A dataset of the same schema
+    (MAN TruckScenes) subclasses it with its own table fields, error, versions and class map."""
+
+    DATASET = "nuScenes"
+    FIELDS = FIELDS
+    error: type[ValueError] = NuScenesError
+    check_version = staticmethod(check_version)
+    av2_category = staticmethod(av2_category)
 
     def __init__(self, dataroot: str | Path, version: str):
         self.dataroot = Path(dataroot)
-        self.version = check_version(version)
+        self.version = self.check_version(version)
         if not self.dataroot.is_dir():
-            raise NuScenesError(f"{self.dataroot}: nuScenes dataroot not found (the folder holding samples/, sweeps/ "
+            raise self.error(f"{self.dataroot}: {self.DATASET} dataroot not found (the folder holding samples/, sweeps/ "
                                 f"and {version}/)")
         self.table_dir = self.dataroot / version
         if not self.table_dir.is_dir():
             found = sorted(p.name for p in self.dataroot.glob("v1.0-*") if p.is_dir())
-            raise NuScenesError(f"{self.dataroot}: no {version}/ folder of tables (wrong --version?); "
+            raise self.error(f"{self.dataroot}: no {version}/ folder of tables (wrong --version?); "
                                 f"found: {', '.join(found) or 'no v1.0-* folder'}")
-        self.rows: dict[str, list[dict]] = {name: self._load(name) for name in FIELDS}
+        self.rows: dict[str, list[dict]] = {name: self._load(name) for name in self.FIELDS}
         self.by_token = {name: {r["token"]: r for r in rows} for name, rows in self.rows.items()}
 
     def _load(self, name: str) -> list[dict]:
         path = self.table_dir / f"{name}.json"
         if not path.is_file():
-            raise NuScenesError(f"{path}: missing table {name!r} (a nuScenes {self.version} folder has "
-                                f"{', '.join(f'{n}.json' for n in FIELDS)})")
+            raise self.error(f"{path}: missing table {name!r} (a {self.DATASET} {self.version} folder has "
+                             f"{', '.join(f'{n}.json' for n in self.FIELDS)})")
         try:
             rows = json.loads(path.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise NuScenesError(f"{path}: table {name!r} is not readable JSON: {err}") from None
+            raise self.error(f"{path}: table {name!r} is not readable JSON: {err}") from None
         if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
-            raise NuScenesError(f"{path}: table {name!r} must be a JSON list of records")
+            raise self.error(f"{path}: table {name!r} must be a JSON list of records")
         for r in rows:
-            missing = [f for f in FIELDS[name] if f not in r]
+            missing = [f for f in self.FIELDS[name] if f not in r]
             if missing:
-                raise NuScenesError(f"{path}: record {r.get('token', '?')}: missing field {missing[0]!r}")
+                raise self.error(f"{path}: record {r.get('token', '?')}: missing field {missing[0]!r}")
         return rows
 
     def get(self, table: str, token: str, referrer: str = "") -> dict:
         try:
             return self.by_token[table][token]
         except KeyError:
-            raise NuScenesError(f"{self.table_dir / (table + '.json')}: no record {token!r}"
+            raise self.error(f"{self.table_dir / (table + '.json')}: no record {token!r}"
                                 f"{f' (referenced by {referrer})' if referrer else ''}") from None
 
     # --- scenes ----------------------------------------------------------------------------
@@ -141,15 +148,15 @@ class NuScenesTables:
         for s in self.rows["scene"]:
             if s["name"] == name:
                 return s
-        raise NuScenesError(f"{self.table_dir / 'scene.json'}: no scene named {name!r}")
+        raise self.error(f"{self.table_dir / 'scene.json'}: no scene named {name!r}")
 
-    def _lidar_calibrations(self) -> set[str]:
-        sensors = {s["token"] for s in self.rows["sensor"] if s["channel"] == CHANNEL}
+    def _lidar_calibrations(self, channel: str) -> set[str]:
+        sensors = {s["token"] for s in self.rows["sensor"] if s["channel"] == channel}
         return {c["token"] for c in self.rows["calibrated_sensor"] if c["sensor_token"] in sensors}
 
-    def lidar_sweeps(self) -> dict[str, list[Sweep]]:
-        """scene token → its LIDAR_TOP sweeps (keyframes and the rest) in time order."""
-        calib = self._lidar_calibrations()
+    def lidar_sweeps(self, channel: str = CHANNEL) -> dict[str, list[Sweep]]:
+        """scene token → the sweeps of LiDAR ``channel`` (keyframes and the rest) in time order."""
+        calib = self._lidar_calibrations(channel)
         where = self.table_dir / "sample_data.json"
         out: dict[str, list[Sweep]] = {}
         for sd in self.rows["sample_data"]:
@@ -162,12 +169,12 @@ class NuScenesTables:
             out.setdefault(sample["scene_token"], []).append(Sweep(
                 token=sd["token"], timestamp_us=int(sd["timestamp"]), path=self.dataroot / sd["filename"],
                 is_key_frame=bool(sd["is_key_frame"]), sample_token=sd["sample_token"],
-                world_SE3_ego=_pose(ego, "ego_pose", self.table_dir / "ego_pose.json"),
-                ego_SE3_sensor=_pose(cs, "calibrated_sensor", self.table_dir / "calibrated_sensor.json")))
+                world_SE3_ego=_pose(ego, "ego_pose", self.table_dir / "ego_pose.json", self.error),
+                ego_SE3_sensor=_pose(cs, "calibrated_sensor", self.table_dir / "calibrated_sensor.json", self.error)))
         for sweeps in out.values():
             sweeps.sort(key=lambda s: s.timestamp_us)
             if sweeps and not any(s.is_key_frame for s in sweeps):
-                raise NuScenesError(f"{where}: scene of sample {sweeps[0].sample_token} has no LIDAR_TOP keyframe")
+                raise self.error(f"{where}: scene of sample {sweeps[0].sample_token} has no {channel} keyframe")
         return out
 
     def boxes(self, sample_token: str) -> list[Box]:
@@ -186,20 +193,20 @@ class NuScenesTables:
             name = self.get("category", inst["category_token"], f"instance {inst['token']}")["name"]
             try:
                 attrs = [attr_name[a] for a in ann["attribute_tokens"]]
-                category = av2_category(name, attrs)
+                category = self.av2_category(name, attrs)
             except KeyError as err:
-                raise NuScenesError(f"{where}: {ref}: attribute token {err} is not in attribute.json") from None
+                raise self.error(f"{where}: {ref}: attribute token {err} is not in attribute.json") from None
             except ValueError as err:
-                raise NuScenesError(f"{where}: {ref}: {err}") from None
+                raise self.error(f"{where}: {ref}: {err}") from None
             size = np.asarray(ann["size"], dtype=np.float64)
             if size.shape != (3,) or not (size > 0).all():
-                raise NuScenesError(f"{where}: {ref}: size must be 3 positive numbers (w, l, h), got {ann['size']!r}")
+                raise self.error(f"{where}: {ref}: size must be 3 positive numbers (w, l, h), got {ann['size']!r}")
             nxt = self.get("sample_annotation", ann["next"], ref) if ann["next"] else None
             out.setdefault(ann["sample_token"], []).append(Box(
                 instance_token=ann["instance_token"], category=name, av2_category=category,
-                world_SE3_box=_pose(ann, "sample_annotation", where), size_lwh=size[[1, 0, 2]],
+                world_SE3_box=_pose(ann, "sample_annotation", where, self.error), size_lwh=size[[1, 0, 2]],
                 num_lidar_pts=int(ann["num_lidar_pts"]),
-                next_world_SE3_box=None if nxt is None else _pose(nxt, "sample_annotation", where),
+                next_world_SE3_box=None if nxt is None else _pose(nxt, "sample_annotation", where, self.error),
                 next_timestamp_us=None if nxt is None else int(self.get("sample", nxt["sample_token"], ref)["timestamp"])))
         self._box_cache = out
         return out

@@ -1,7 +1,10 @@
-"""Shared by the nuScenes tests: the devkit run in its own venv, a hand-built street of rigid
-constant-twist motions, and the labels the simulator's ground truth implies."""
+"""Shared by the nuScenes (and TruckScenes) tests: the devkit run in its own venv, a dataroot copied
+to break, a hand-built street of rigid constant-twist motions, and the labels the simulator's ground
+truth implies."""
 from __future__ import annotations
 
+import os
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -12,7 +15,8 @@ from deltaflow.categories import CATEGORY_TO_INDEX
 from deltaflow.data.nuscenes.categories import av2_category
 from deltaflow.sim import trajectory as tj
 from deltaflow.sim.config import SimConfig
-from deltaflow.sim.nuscenes_writer import KEYFRAME_EVERY, SIM_TO_NUSCENES, TimedLog, nuscenes_sim_config
+from deltaflow.sim.nuscenes_writer import KEYFRAME_EVERY, TimedLog, nuscenes_sim_config
+from deltaflow.sim.scene_tables import SIM_TO_NUSCENES
 from deltaflow.sim.scene import Agent, SurfaceProps
 from deltaflow.sim.trajectory import TRAJECTORY_DT_S
 from tests.sim import helpers as sim_helpers
@@ -109,3 +113,16 @@ def rigid_agents(log: TimedLog, sweep: int) -> set[int]:
         if np.ptp(step) < 1e-9 and np.ptp(turn) < 1e-12:
             out.add(a + 1)
     return out
+
+
+def copy_root(src: Path, dst: Path) -> Path:
+    """Tables copied (to edit), point files linked (cheap; unlink one to break it)."""
+    for dirpath, _, files in os.walk(src):
+        rel = Path(dirpath).relative_to(src)
+        (dst / rel).mkdir(parents=True, exist_ok=True)
+        for f in files:
+            if f.endswith(".json"):
+                shutil.copyfile(Path(dirpath) / f, dst / rel / f)
+            else:
+                os.symlink(Path(dirpath) / f, dst / rel / f)
+    return dst

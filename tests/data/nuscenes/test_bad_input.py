@@ -1,32 +1,17 @@
 """Bad nuScenes input → one clear line naming the file, record and field; no half-written output."""
 import json
-import os
-import shutil
-from pathlib import Path
 
 import pytest
 
 from deltaflow.cli.main import main
 from deltaflow.sim.nuscenes_writer import simulate_nuscenes
+from tests.data.nuscenes.helpers import copy_root
 
 
 @pytest.fixture(scope="module")
 def source(tmp_path_factory):
     root, logs = simulate_nuscenes(tmp_path_factory.mktemp("nus_bad") / "root", 2, 11, seed=9, progress=False)
     return root
-
-
-def copy_root(src: Path, dst: Path) -> Path:
-    """Tables copied (to edit), point files linked (cheap; unlink one to break it)."""
-    for dirpath, _, files in os.walk(src):
-        rel = Path(dirpath).relative_to(src)
-        (dst / rel).mkdir(parents=True, exist_ok=True)
-        for f in files:
-            if f.endswith(".json"):
-                shutil.copyfile(Path(dirpath) / f, dst / rel / f)
-            else:
-                os.symlink(Path(dirpath) / f, dst / rel / f)
-    return dst
 
 
 def run(capsys, *argv):

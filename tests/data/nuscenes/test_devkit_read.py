@@ -7,7 +7,8 @@ from deltaflow.data.nuscenes.flow import box_pose_at
 from deltaflow.data.nuscenes.splits import scene_names
 from deltaflow.data.nuscenes.tables import NuScenesTables, read_pcd_bin
 from deltaflow.geometry import inverse_se3
-from deltaflow.sim.nuscenes_writer import SIM_TO_NUSCENES, _token, render_sweeps, simulate_nuscenes, write_dataroot
+from deltaflow.sim.nuscenes_writer import render_sweeps, simulate_nuscenes, write_dataroot
+from deltaflow.sim.scene_tables import SIM_TO_NUSCENES, token
 from tests.data.nuscenes.helpers import devkit_dump, rigid_street
 
 SWEEPS = 21
@@ -61,11 +62,11 @@ def test_devkit_keyframe_boxes_equal_the_simulator_and_our_reader(street):
             poses, lwh = log.agent_boxes(k)
             counts = log.num_interior_points(k)
             annotated = [a for a, ag in enumerate(log.scene.agents) if ag.category in SIM_TO_NUSCENES and counts[a]]
-            assert sorted(inst) == sorted(_token(log.log_id, "instance", a) for a in annotated)
+            assert sorted(inst) == sorted(token(log.log_id, "instance", a) for a in annotated)
             our_boxes = {b.instance_token: b for b in tables.boxes(ours[k].sample_token)}
             E_inv = inverse_se3(ours[k].world_SE3_ego)
             for a in annotated:
-                j = inst.index(_token(log.log_id, "instance", a))
+                j = inst.index(token(log.log_id, "instance", a))
                 truth = sensor_SE3_ego @ poses[a]
                 np.testing.assert_allclose(dump[p + "center"][j], truth[:3, 3], atol=1e-9)
                 np.testing.assert_allclose(dump[p + "rotation"][j], truth[:3, :3], atol=1e-9)
@@ -95,13 +96,13 @@ def test_boxes_between_keyframes_devkit_chord_and_our_screw_motion(tmp_path):
     inst = list(dump[p + "instance"])
     chord_error = {}
     for a, agent in enumerate(log.scene.agents):
-        token = _token("scene-0103", "instance", a)
-        if token not in boxes0 or boxes0[token].next_timestamp_us != ours[10].timestamp_us:
+        inst_token = token("scene-0103", "instance", a)
+        if inst_token not in boxes0 or boxes0[inst_token].next_timestamp_us != ours[10].timestamp_us:
             continue                                          # not annotated at both keyframes
         truth = log.city_SE3_ego[i] @ poses[a]
-        mine = box_pose_at(boxes0[token], ours[0].timestamp_us, ours[i].timestamp_us)
+        mine = box_pose_at(boxes0[inst_token], ours[0].timestamp_us, ours[i].timestamp_us)
         np.testing.assert_allclose(mine, truth, atol=1e-6)
-        devkit_centre = dump[p + "center"][inst.index(token)]
+        devkit_centre = dump[p + "center"][inst.index(inst_token)]
         chord_error[agent.track_uuid] = float(np.linalg.norm(devkit_centre - truth[:3, 3]))
     assert chord_error["car-ahead"] < 1e-6 and chord_error["bicyclist"] < 1e-6
     assert chord_error["moto-turning"] > 0.01                 # 9 m/s at −0.2 rad/s: the chord is centimetres off

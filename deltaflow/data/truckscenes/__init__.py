@@ -1,0 +1,1 @@
+"""MAN TruckScenes (nuScenes-like JSON tables, several LiDARs per truck) → deltaflow HDF5 logs."""
