@@ -13,10 +13,13 @@ official train/val split (truckscenes-devkit's lists), read without the devkit (
 frames: the first --lidars LiDAR's 10 Hz sweeps from the scene's first keyframe; each other LiDAR's
   closest sweep (<= 50 ms) merged in, all points in the ego frame (lidar_id = position in --lidars);
   the truck's own returns (|x| < 7 m, |y| < 2 m) dropped; group keys are timestamps in microseconds.
-labels: keyframes only (2 Hz), for the pair keyframe -> next frame: points in a box (length and width
-  x1.1) move with the box's rigid motion (screw motion to the instance's next annotation), the rest
-  get the ego flow; points in a box whose track ends there or with <= 5 lidar points are not valid.
-  Classes -> AV2 categories (table in the docs). Ground: linefit, or z < 0.2 m in the ego frame.
+labels: keyframes only (2 Hz), for the pair keyframe -> next frame; the rest get the ego flow.
+  --box-flow reference (default, the reference's): points in a box (length + |v| dt/2, height + 0.2 m,
+  then x1.1) get the ego flow + the devkit's box velocity x dt, the larger where boxes overlap; boxes
+  with <= 5 points of the merged cloud: not valid; the reference's class map.
+  --box-flow next-box: points in a box (length and width x1.1) move with the screw motion to the
+  instance's next annotation; a track's end or <= 5 lidar points: not valid; classes as in the docs.
+  Ground: linefit, or z < 0.2 m in the ego frame.
 errors: a missing table or field, a wrong --version, a missing .pcd or a non-finite point are one
   line naming the file, the record and the field.
 
@@ -31,6 +34,9 @@ def register_truckscenes(sub) -> None:
     n.add_argument("--lidars", default="LIDAR_LEFT,LIDAR_RIGHT",
                    help="comma-separated LiDARs to merge; the first gives the frame times (default: the "
                         "reference's LIDAR_LEFT,LIDAR_RIGHT)")
+    n.add_argument("--box-flow", choices=["reference", "next-box"], default="reference",
+                   help="keyframe box flow: the devkit's box velocity x dt, boxes grown as the reference's "
+                        "(default), or the screw motion to the instance's next box (docs/truckscenes.md)")
     add_label_and_run_arguments(n, ego_returns_help="keep returns off the truck itself")
     n.set_defaults(func=_run_truckscenes)
 
@@ -44,4 +50,5 @@ def _run_truckscenes(args: argparse.Namespace) -> int:
     unknown = [x for x in lidars if x not in LIDARS]
     if not lidars or unknown or len(set(lidars)) != len(lidars):
         raise ValueError(f"--lidars {args.lidars}: give distinct names of {', '.join(LIDARS)}")
-    return run_preprocess(preprocess_truckscenes, args, TruckScenesGTOptions(**label_options(args), lidars=lidars))
+    return run_preprocess(preprocess_truckscenes, args, TruckScenesGTOptions(**label_options(args), lidars=lidars,
+                                                                               box_flow=args.box_flow))

@@ -269,7 +269,9 @@ def is_current_output(out_path: str | Path, options, source_num_sweeps: int | No
             a = r.attrs
             if r.is_reference_layout or int(a[schema.ATTR_SCHEMA_VERSION]) != schema.SCHEMA_VERSION:
                 return False
-            if type(options).model_validate_json(a[schema.ATTR_GT_OPTIONS]) != options:
+            stored = a[schema.ATTR_GT_OPTIONS]
+            # a file from before an option existed names fewer keys: its defaults may not be what wrote it
+            if type(options).model_validate_json(stored) != options or set(json.loads(stored)) != set(json.loads(options.model_dump_json())):
                 return False
             expected = len(r.timestamps) if source_num_sweeps is None else source_num_sweeps
             if int(a[schema.ATTR_SOURCE_NUM_SWEEPS]) != expected:

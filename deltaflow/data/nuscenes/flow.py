@@ -85,6 +85,16 @@ def box_pose_at(box: Box, t0_us: int, t_us: int) -> np.ndarray | None:
     return interpolate_se3(box.world_SE3_box, box.next_world_SE3_box, (t_us - t0_us) / span)
 
 
+def points_in_box(index: PointGrid, points: np.ndarray, ego_SE3_box: np.ndarray, size_lwh: np.ndarray) -> np.ndarray:
+    """Indices of ``points`` (ego frame, indexed by ``index``) inside the box of ``size_lwh``, faces included."""
+    half = 0.5 * np.asarray(size_lwh, dtype=np.float64)
+    near = index.near(ego_SE3_box[:3, 3], float(np.linalg.norm(half)) + 1e-6)
+    if len(near) == 0:
+        return near
+    local = transform_points(inverse_se3(ego_SE3_box), points[near])
+    return near[np.all(np.abs(local) <= half, axis=1)]
+
+
 def compute_flow_labels(points_ego0: np.ndarray, world_SE3_ego0: np.ndarray, world_SE3_ego1: np.ndarray,
                         t0_us: int, t1_us: int, boxes: list[Box], instance_ids: dict[str, int],
                         options: NuScenesGTOptions) -> dict[str, np.ndarray]:
@@ -101,13 +111,7 @@ def compute_flow_labels(points_ego0: np.ndarray, world_SE3_ego0: np.ndarray, wor
     ego0_SE3_world = inverse_se3(world_SE3_ego0)
     scale = np.array([options.box_scale_lw, options.box_scale_lw, options.box_scale_h])
     for box in boxes:
-        ego_SE3_box = ego0_SE3_world @ box.world_SE3_box
-        half = 0.5 * box.size_lwh * scale
-        near = index.near(ego_SE3_box[:3, 3], float(np.linalg.norm(half)) + 1e-6)
-        if len(near) == 0:
-            continue
-        local = transform_points(inverse_se3(ego_SE3_box), p0[near])
-        inside = near[np.all(np.abs(local) <= half, axis=1)]
+        inside = points_in_box(index, p0, ego0_SE3_world @ box.world_SE3_box, box.size_lwh * scale)
         if len(inside) == 0:
             continue
         category[inside] = CATEGORY_TO_INDEX[box.av2_category]
@@ -122,16 +126,18 @@ def compute_flow_labels(points_ego0: np.ndarray, world_SE3_ego0: np.ndarray, wor
     return {"flow": (p1 - p0).astype(np.float32), "is_valid": valid, "category": category, "instance": instance}
 
 
-def keyframe_pair_labels(boxes: dict[str, list[Box]], instance_ids: dict[str, int], options: NuScenesGTOptions):
+def keyframe_pair_labels(boxes: dict[str, list[Box]], instance_ids: dict[str, int], options: NuScenesGTOptions,
+                         compute=compute_flow_labels):
     """The ``labels`` of a :class:`~deltaflow.data.ingest.frames.LogPlan` whose frames carry their keyframe
     sweep in ``data`` (nuScenes and TruckScenes): keyframes only, as they annotate 2 Hz; the frames between
-    get no pair datasets at all. ``boxes``: keyframe sample token → its boxes."""
+    get no pair datasets at all. ``boxes``: keyframe sample token → its boxes; ``compute``: the box rule
+    (``compute_flow_labels`` or one of its signature)."""
     def labels(cur, nxt, arrays: dict) -> dict | None:
         sweep, nxt_sweep = cur.data, nxt.data
         if not sweep.is_key_frame:
             return None
-        out = compute_flow_labels(cur.points, sweep.world_SE3_ego, nxt_sweep.world_SE3_ego, sweep.timestamp_us,
-                                  nxt_sweep.timestamp_us, boxes.get(sweep.sample_token, []), instance_ids, options)
+        out = compute(cur.points, sweep.world_SE3_ego, nxt_sweep.world_SE3_ego, sweep.timestamp_us,
+                      nxt_sweep.timestamp_us, boxes.get(sweep.sample_token, []), instance_ids, options)
         return {schema.FLOW: out["flow"], schema.FLOW_IS_VALID: out["is_valid"],
                 schema.FLOW_CATEGORY: out["category"], schema.FLOW_INSTANCE: out["instance"],
                 schema.EVAL_MASK: ~arrays[schema.GROUND_MASK]}

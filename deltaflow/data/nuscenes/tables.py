@@ -9,7 +9,7 @@ is a :class:`NuScenesError` naming the file, the record and the field.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +40,7 @@ FIELDS: dict[str, tuple[str, ...]] = {
     "sample_data": ("token", "sample_token", "ego_pose_token", "calibrated_sensor_token", "timestamp",
                     "is_key_frame", "filename"),
     "sample_annotation": ("token", "sample_token", "instance_token", "attribute_tokens", "translation", "size",
-                          "rotation", "next", "num_lidar_pts"),
+                          "rotation", "prev", "next", "num_lidar_pts"),
     "map": ("token",),
 }
 
@@ -74,6 +74,7 @@ class Box:
     num_lidar_pts: int
     next_world_SE3_box: np.ndarray | None   # the instance's next annotation (None: its track ends here)
     next_timestamp_us: int | None
+    velocity: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))   # world m/s, the devkits' box_velocity
 
 
 def _pose(record: dict, table: str, where: Path, error: type[ValueError] = NuScenesError) -> np.ndarray:
@@ -207,9 +208,23 @@ class NuScenesTables:
                 world_SE3_box=_pose(ann, "sample_annotation", where, self.error), size_lwh=size[[1, 0, 2]],
                 num_lidar_pts=int(ann["num_lidar_pts"]),
                 next_world_SE3_box=None if nxt is None else _pose(nxt, "sample_annotation", where, self.error),
-                next_timestamp_us=None if nxt is None else int(self.get("sample", nxt["sample_token"], ref)["timestamp"])))
+                next_timestamp_us=None if nxt is None else int(self.get("sample", nxt["sample_token"], ref)["timestamp"]),
+                velocity=self._box_velocity(ann, ref)))
         self._box_cache = out
         return out
+
+    def _box_velocity(self, ann: dict, ref: str, max_time_diff_s: float = 1.5) -> np.ndarray:
+        """The devkits' ``box_velocity``: centre difference over the prev and next annotations (or this and
+        the one that exists) by their samples' times; NaN for a lone box or a gap over 1.5 s (3 s centred)."""
+        first = self.get("sample_annotation", ann["prev"], ref) if ann["prev"] else ann
+        last = self.get("sample_annotation", ann["next"], ref) if ann["next"] else ann
+        if first is last:
+            return np.full(3, np.nan)
+        seconds = [1e-6 * self.get("sample", a["sample_token"], ref)["timestamp"] for a in (first, last)]
+        span = seconds[1] - seconds[0]
+        if span > max_time_diff_s * (2 if ann["prev"] and ann["next"] else 1):
+            return np.full(3, np.nan)
+        return (np.array(last["translation"], dtype=np.float64) - np.array(first["translation"], dtype=np.float64)) / span
 
 
 def sensor_to_ego(points_sensor: np.ndarray, ego_SE3_sensor: np.ndarray) -> np.ndarray:

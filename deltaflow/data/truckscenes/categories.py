@@ -20,6 +20,10 @@ TRUCKSCENES_TO_AV2: dict[str, str] = {
     "vehicle.ego_trailer": "NONE",
 }
 
+# The reference's own map (by class name only), which ``--box-flow reference`` labels with.
+REFERENCE_TO_AV2: dict[str, str] = {**TRUCKSCENES_TO_AV2, "animal": "NONE",
+                                    "human.pedestrian.personal_mobility": "PEDESTRIAN", "vehicle.train": "NONE"}
+
 assert len(TRUCKSCENES_TO_AV2) == 27 and set(TRUCKSCENES_TO_AV2.values()) <= set(CATEGORY_TO_INDEX)
 
 

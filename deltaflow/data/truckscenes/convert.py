@@ -8,14 +8,15 @@ into the reference sweep's ego frame (the reference uses the reference sweep's p
 where the sweeps are simultaneous). ``lidar_id`` is the LiDAR's position in the selection. The truck's
 own returns (a box around the ego origin, the reference's 14 × 4 m) are dropped. Ground: the fit
 (linefit) or below ``ground_below_m`` in the ego frame (the reference's rule for TruckScenes).
-Keyframes get the box labels of :mod:`deltaflow.data.nuscenes.flow` for the pair (keyframe, next
-frame); the others have points, ground and poses only.
+Keyframes get box labels for the pair (keyframe, next frame): the reference's
+(:mod:`deltaflow.data.truckscenes.flow`, default) or the next-box rule of :mod:`deltaflow.data.nuscenes.flow`
+(``box_flow``); the others have points, ground and poses only.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Literal
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -27,8 +28,9 @@ from deltaflow.data.ground import GroundFit, resolve_ground_method
 from deltaflow.data.ingest.attrs import LogAttrs
 from deltaflow.data.ingest.frames import TIME_UNITS, Frame, LogPlan
 from deltaflow.data.ingest.writer import LogResult, write_log
-from deltaflow.data.nuscenes.flow import NuScenesGTOptions, keyframe_pair_labels
+from deltaflow.data.nuscenes.flow import NuScenesGTOptions, compute_flow_labels, keyframe_pair_labels
 from deltaflow.data.nuscenes.tables import Box, Sweep
+from deltaflow.data.truckscenes.flow import reference_flow_labels
 from deltaflow.data.truckscenes.tables import LIDARS, TruckScenesError, read_lidar_pcd
 from deltaflow.geometry import inverse_se3, transform_points
 
@@ -46,6 +48,7 @@ class TruckScenesGTOptions(NuScenesGTOptions):
     ego_half_length_m: float = Field(7.0, ge=0.0)    # |x| below this and |y| below half width: the truck's own returns
     ego_half_width_m: float = Field(2.0, ge=0.0)
     ground_below_m: float | None = 0.2               # ego-frame z below this is ground too (None: the fit only)
+    box_flow: Literal["reference", "next-box"] = "reference"   # box velocity × Δt (the reference's) or screw motion
 
     @field_validator("lidars")
     @classmethod
@@ -167,7 +170,9 @@ def convert_scene(plan: ScenePlan, out_path: str | Path, options: TruckScenesGTO
                   time_unit="us", attrs=attrs, frames=frames,
                   ground=GroundFitBelow(method, options.ground_threshold_m, vary_seed=False,
                                         below_m=options.ground_below_m),
-                  labels=keyframe_pair_labels(plan.boxes, plan.instance_ids, options),
+                  labels=keyframe_pair_labels(plan.boxes, plan.instance_ids, options,
+                                              reference_flow_labels if options.box_flow == "reference"
+                                              else compute_flow_labels),
                   check_points=lambda i: read_frame(groups[i], options)[0],
                   poses=np.stack([s.world_SE3_ego for s in refs]), timing=timing)
     return write_log(log, out_path, trust_poses=trust_poses, on_frame=on_frame)

@@ -19,3 +19,10 @@ def test_truck_classes_and_rider_rule():
     assert av2_category("vehicle.bicycle", ["cycle.without_rider"]) == "BICYCLE"
     with pytest.raises(ValueError, match="unknown TruckScenes category 'vehicle.spaceship'"):
         av2_category("vehicle.spaceship")
+
+
+def test_reference_map_differs_where_the_docs_say():
+    from deltaflow.data.truckscenes.categories import REFERENCE_TO_AV2
+
+    assert {k: v for k, v in REFERENCE_TO_AV2.items() if TRUCKSCENES_TO_AV2[k] != v} == {
+        "animal": "NONE", "human.pedestrian.personal_mobility": "PEDESTRIAN", "vehicle.train": "NONE"}

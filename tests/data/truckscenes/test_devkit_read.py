@@ -6,6 +6,7 @@ import pytest
 from deltaflow.categories import CATEGORY_TO_INDEX
 from deltaflow.data.h5io import open_log
 from deltaflow.data.truckscenes.categories import av2_category
+from deltaflow.data.truckscenes.convert import TruckScenesGTOptions
 from deltaflow.data.truckscenes.preprocess import preprocess_truckscenes
 from deltaflow.data.truckscenes.splits import scene_names
 from deltaflow.sim.truckscenes_writer import LIDARS, simulate_truckscenes
@@ -24,7 +25,8 @@ SWEEPS = 11
 def street(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ts_devkit")
     root, logs = simulate_truckscenes(tmp / "root", 2, SWEEPS, seed=3, progress=False)
-    summary = preprocess_truckscenes(root, tmp / "h5", "v1.0-mini", progress=False)
+    summary = preprocess_truckscenes(root, tmp / "h5", "v1.0-mini", progress=False,
+                                     options=TruckScenesGTOptions(box_flow="next-box"))
     assert summary.ok
     with pytest.warns(UserWarning, match="weather_annotations"):
         devkit = TruckScenes("v1.0-mini", str(root), verbose=False)
@@ -88,7 +90,7 @@ def test_points_and_poses_equal_the_devkit(street):
 
 
 def test_keyframe_boxes_categories_and_box_flow_equal_the_devkit(street):
-    """A moving box's points: our flow is the devkit's box motion to the next sweep (get_boxes
+    """--box-flow next-box: a moving box's points: our flow is the devkit's box motion to the next sweep (get_boxes
     interpolates it: linear centre and slerp; ours is the screw motion, equal on straight paths)."""
     root, logs, devkit, h5_dir = street
     checked, worst = 0, []
