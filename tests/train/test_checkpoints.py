@@ -18,6 +18,16 @@ from deltaflow.train.run import train
 from tests.train.test_lightning import _config, _data, _fit, _weights
 
 
+@pytest.fixture(autouse=True)
+def _same_threads_every_step():
+    """These tests compare a resumed run's weights with an uninterrupted one's bit for bit: under the
+    adaptive policy each step's thread count (hence the order of float sums) follows the host's load."""
+    from deltaflow.ops.threads import thread_policy
+
+    with thread_policy("fixed"):
+        yield
+
+
 class Kill(L.Callback):
     """A kill (no graceful stop, no save) once ``step`` optimiser steps are done."""
 
