@@ -5,7 +5,8 @@ For every sweep of a log, in the world frame:
 1. **DUFOMap** (``dufomap`` on PyPI) integrates all non-ground sweeps of the log (rays from the
    sensor origin to each point) and then labels each point dynamic (it lies in space that some
    sweep saw as free) or static. Settings (sensors with beams under 1° apart; sparser ones see
-   SPARSE_SETTINGS below): resolution 0.2 m, d_s 0.2 m, d_p 1 — the SeFlow reference's values (as we know its label script) and the best of a sweep on one simulated AV2-rig
+   SPARSE_SETTINGS below): resolution 0.2 m, d_s 0.2 m, d_p 1 — the SeFlow reference's values (as we
+   know its label script) and the best of a sweep on one simulated AV2-rig
    log of 40 sweeps (before the vote below; precision / recall): resolution 0.1 → 0.99 / 0.51,
    0.3 → 0.93 / 0.64; d_s 0.4 → 0.99 / 0.66; d_p 0 → 0.17 / 0.95, d_p 2 → 1.00 / 0.46; the chosen
    0.96 / 0.67. Rays must start at the sensor: from the ego origin (on the ground) 0.87 / 0.71.
@@ -34,7 +35,6 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-
 from typing import Literal
 
 import numpy as np
@@ -59,10 +59,11 @@ SENSOR_ORIGINS_BY_SOURCE = {"argoverse2-sensor": (1.35, 0.0, 1.64)}
 # (deltaflow/data/beam_spacing.py), "auto" in LabelConfig. Dense rings (AV2's VLP-32C pair, OS1-128,
 # HDL-64E, about 0.35° apart) keep the reference's 0.2 m voxel. Sparse ones (≥ 1°: VLP-16, HDL-32E) see
 # too little of a mover's vacated space through 0.2 m voxels: on simulated 30-sweep logs within 35 m,
-# precision / recall of the dynamic label, dense settings → sparse settings: HDL-32E-like 1.00 / 0.41 →
-# 0.91 / 0.77, VLP-16-like 0.95 / 0.03 → 0.98 / 0.72; on the dense rigs the sparse settings would cost
-# precision (OS1-128 0.96 → 0.73, AV2 0.89 → 0.89). The vote's voxel must bridge the gap between rings
-# on an object (1.33° at 20 m is 0.46 m).
+# precision / recall of the dynamic label, dense settings → "auto" (rays from each log's own sensor
+# origin): HDL-32E-like 1.00 / 0.41 → 0.91 / 0.69, VLP-16-like 0.95 / 0.03 → 0.99 / 0.67; the dense rigs
+# keep theirs (AV2 0.89 / 0.99, OS1-128 0.91 / 0.97). The sparse settings would cost the dense rigs
+# precision (measured with AV2's mounting as every rig's ray origin: OS1-128 0.96 → 0.73, AV2 0.89 → 0.89).
+# The vote's voxel must bridge the gap between rings on an object (1.33° at 20 m is 0.46 m).
 SPARSE_BEAMS_DEG = 1.0
 DENSE_SETTINGS = {"resolution_m": 0.2, "vote_voxel_m": 0.3, "vote_min_fraction": 0.35}
 SPARSE_SETTINGS = {"resolution_m": 0.3, "vote_voxel_m": 0.5, "vote_min_fraction": 0.2}
