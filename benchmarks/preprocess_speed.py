@@ -5,7 +5,8 @@ work, at each ``--workers`` setting.
 
 ``--all``: every source in one run, one worker each, at its dataset's native point count, on
 simulated logs of ``--frames`` frames (AV2: two VLP-32C ≈ 100k points; nuScenes: HDL-32E LIDAR_TOP at
-20 Hz, resampled to 10 Hz; Waymo: TOP ≈ 150k; KITTI, folder and ROS 2 bag: a 64-beam unit). Each
+20 Hz, resampled to 10 Hz; Waymo: TOP ≈ 150k; KITTI, folder and ROS 2 bag: a 64-beam unit; TruckScenes: the
+simulator's two side LiDARs; ZOD: the VLS-128 at 0.2°). Each
 conversion runs the CLI in a fresh process; the per-log poses check (a fixed cost per log) is timed
 apart and also amortised over the dataset's native log length. ``--old TREE`` times a second checkout
 (e.g. a git worktree of an earlier commit) interleaved with this one, source by source, and prints the
@@ -31,10 +32,12 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 LOG = "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
-SOURCES = ("av2", "nuscenes", "waymo", "kitti", "folder", "bag")
+SOURCES = ("av2", "nuscenes", "waymo", "kitti", "folder", "bag", "truckscenes", "zod")
 # Frames of a dataset's log, for the amortised poses check: AV2 logs ≈ 15 s at 10 Hz, a nuScenes scene
-# 20 s (400 sweeps at 20 Hz → 200 frames at 10 Hz), a Waymo segment ≈ 198 frames, a KITTI sequence ≥ 271.
-NATIVE_FRAMES = {"av2": 150, "nuscenes": 200, "waymo": 198, "kitti": 271, "folder": 150, "bag": 150}
+# 20 s (400 sweeps at 20 Hz → 200 frames at 10 Hz), a Waymo segment ≈ 198 frames, a KITTI sequence ≥ 271, a
+# TruckScenes scene 20 s at 10 Hz, a ZOD sequence ≈ 20 s (every 4th 40 Hz camera frame: 10 Hz).
+NATIVE_FRAMES = {"av2": 150, "nuscenes": 200, "waymo": 198, "kitti": 271, "folder": 150, "bag": 150,
+                 "truckscenes": 200, "zod": 200}
 OFFICIAL = {"av2": "this python (av2)", "nuscenes": ".venv-nuscenes", "waymo": ".venv-waymo"}
 
 
@@ -80,6 +83,8 @@ def cli_args(source: str, inp: Path, out: Path) -> list[str]:
         "kitti": ["kitti", str(inp / "kitti" / "00"), str(out / "kitti.h5")],
         "folder": ["folder", str(inp / "folder"), str(out / "folder.h5")],
         "bag": ["rosbag", str(inp / "bag"), str(out / "bag.h5"), "--lidar-topic", "/points", "--pose-topic", "/odom"],
+        "truckscenes": ["truckscenes", str(inp / "truckscenes"), str(out), "--version", "v1.0-mini"],
+        "zod": ["zod", str(inp / "zod"), str(out), "--version", "mini"],
     }[source] + ["--no-progress"]
 
 
@@ -99,6 +104,11 @@ def make_inputs(inp: Path, frames: int, seed: int = 0) -> None:
     sim("nuscenes", "--frames", str(2 * frames), "--format", "nuscenes")   # 20 Hz sweeps, 10 Hz frames
     sim("waymo", "--frames", str(frames), "--format", "waymo")
     sim("kitti", "--frames", str(frames), "--format", "kitti")
+    sim("truckscenes", "--frames", str(frames), "--format", "truckscenes")
+    if not (inp / "zod").is_dir():         # the VLS-128 at its native 0.2° (10 Hz): the CLI's default is 0.4°
+        from deltaflow.sim.zod_writer import simulate_zod
+        simulate_zod(inp / ".zod", 1, frames, seed=seed, preset="av2", azimuth_step_deg=0.2, progress=False)
+        (inp / ".zod").rename(inp / "zod")
     if not (inp / "folder").is_dir():      # a 64-beam unit's scans as .npy files + poses.npy
         log = simulate_log(get_preset("hdl64"), frames, log_rng(seed, 0))
         tmp = inp / ".folder"
@@ -201,9 +211,16 @@ def run_all(args) -> None:
         print(f"{source} — load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f}")
         res = {}
         for tree in (trees[::-1] if len(trees) > 1 else trees):     # old first, then new, back to back
-            res[tree] = time_tree(tree, source, inp, args.keep)
+            try:
+                res[tree] = time_tree(tree, source, inp, args.keep)
+            except subprocess.CalledProcessError as err:
+                if tree == REPO:
+                    raise
+                last = (err.stderr or "").strip().splitlines()[-1:] or ["?"]
+                print(f"   old: failed ({last[0][:120]}): a source the old tree lacks?", flush=True)
+                continue
             print(row("new" if tree == REPO else "old", res[tree], native), flush=True)
-        if args.old:
+        if args.old and len(res) == 2:
             new, old = res[REPO], res[trees[1]]
             print(f"  new/old: {old['wall_s'] / new['wall_s']:.2f}× wall, {old['cpu_s'] / new['cpu_s']:.2f}× CPU time")
         if source in OFFICIAL:

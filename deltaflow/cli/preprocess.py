@@ -179,7 +179,7 @@ examples:
 def register(subparsers) -> None:
     p = subparsers.add_parser("preprocess", help="raw data → one HDF5 file per log")
     sub = p.add_subparsers(dest="source", metavar="SOURCE",
-                           help="what the raw data is: av2, waymo, nuscenes, truckscenes, kitti, folder, rosbag, ouster or velodyne")
+                           help="what the raw data is: av2, waymo, nuscenes, truckscenes, zod, kitti, folder, rosbag, ouster or velodyne")
 
     a = sub.add_parser("av2", help="Argoverse 2 sensor logs (a folder of log folders, e.g. .../sensor/val)",
                        description="Raw Argoverse 2 sensor logs -> one HDF5 file per log with ground, GT flow "
@@ -307,6 +307,10 @@ def register(subparsers) -> None:
     from deltaflow.cli.preprocess_truckscenes import register_truckscenes
 
     register_truckscenes(sub)
+
+    from deltaflow.cli.preprocess_zod import register_zod
+
+    register_zod(sub)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 

@@ -29,6 +29,10 @@ def add_label_and_run_arguments(n: argparse.ArgumentParser, ego_returns_help: st
     n.add_argument("--ground", choices=[g for g in GROUND_METHODS if g != "auto"], default="linefit",
                    help="ground points: linefit (default, the reference's), a RANSAC plane per frame, or none")
     n.add_argument("--ground-threshold", type=float, default=0.3, help="metres (default 0.3)")
+    n.add_argument("--ground-rule", choices=["reference", "deltaflow"], default="reference",
+                   help="reference (default): linefit as the reference's extractor runs it for this dataset (its "
+                        "parameters, its frame, its low-point rule); deltaflow: linefit's default parameters on each "
+                        "frame moved to its RANSAC plane, the plane where linefit fails (the other sources' rule)")
     n.add_argument("--box-scale", type=float, default=1.1,
                    help="factor on box length and width for the point-in-box test (default 1.1, the reference's)")
     n.add_argument("--min-box-points", type=int, default=5,
@@ -42,7 +46,8 @@ def add_label_and_run_arguments(n: argparse.ArgumentParser, ego_returns_help: st
 
 def label_options(args: argparse.Namespace) -> dict:
     """The label options' fields that the shared arguments set."""
-    return dict(ground=args.ground, ground_threshold_m=args.ground_threshold, box_scale_lw=args.box_scale,
+    return dict(ground=args.ground, ground_threshold_m=args.ground_threshold, ground_rule=args.ground_rule,
+                box_scale_lw=args.box_scale,
                 min_box_points=args.min_box_points, remove_ego_returns=not args.keep_ego_returns)
 
 

@@ -1,11 +1,13 @@
-"""``deltaflow simulate OUT_DIR --logs K --frames F --seed S [--preset NAME] [--format av2|waymo|waymo-v2|nuscenes|truckscenes|kitti]``: synthetic logs."""
+"""``deltaflow simulate OUT_DIR --logs K --frames F --seed S [--preset NAME] [--format av2|waymo|waymo-v2|nuscenes|truckscenes|zod|kitti]``: synthetic logs."""
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-FORMATS = ["av2", "waymo", "waymo-v2", "nuscenes", "truckscenes", "kitti"]
-DEFAULT_PRESET = {"av2": "av2", "waymo": "waymo", "waymo-v2": "waymo", "nuscenes": "av2", "truckscenes": "av2", "kitti": "hdl64"}
+ZOD_VERSIONS = ("mini", "full")
+FORMATS = ["av2", "waymo", "waymo-v2", "nuscenes", "truckscenes", "zod", "kitti"]
+DEFAULT_PRESET = {"av2": "av2", "waymo": "waymo", "waymo-v2": "waymo", "nuscenes": "av2", "truckscenes": "av2", "zod": "av2",
+                  "kitti": "hdl64"}
 
 
 def register(subparsers) -> None:
@@ -20,7 +22,8 @@ def register(subparsers) -> None:
                     "--format nuscenes a nuScenes dataroot (JSON tables, samples/ and sweeps/ LIDAR_TOP .pcd.bin at "
                     "20 Hz, keyframes with boxes at 2 Hz; `deltaflow preprocess nuscenes`); --format truckscenes a MAN "
                     "TruckScenes dataroot (LIDAR_LEFT and LIDAR_RIGHT .pcd at 10 Hz, keyframes with boxes at 2 Hz; "
-                    "`deltaflow preprocess truckscenes`); --format kitti SemanticKITTI "
+                    "`deltaflow preprocess truckscenes`); --format zod a ZOD Sequences root (VLS-128 .npy scans at 10 Hz, "
+                    "ego motion, one annotated keyframe; `deltaflow preprocess zod`); --format kitti SemanticKITTI "
                     "sequences (OUT_DIR/00, 01, …: velodyne/, labels/, cam0 poses.txt, calib.txt, times.txt; "
                     "`deltaflow preprocess kitti`).")
     p.add_argument("out_dir", type=Path, help="folder to write the raw logs to (one AV2-layout folder per log)")
@@ -33,12 +36,13 @@ def register(subparsers) -> None:
                         "waymo-v2: the same in the v2 Parquet layout (<tag>/<id>.parquet, flow in lidar_flow/); "
                         "nuscenes: a nuScenes dataroot, --logs scenes of --frames sweeps at 20 Hz each (every 10th a "
                         "keyframe), the preset's street seen by an HDL-32E-like LIDAR_TOP; truckscenes: a MAN TruckScenes "
-                        "dataroot, --logs scenes of --frames 10 Hz sweeps of two side LiDARs (every 5th a keyframe); kitti: SemanticKITTI "
+                        "dataroot, --logs scenes of --frames 10 Hz sweeps of two side LiDARs (every 5th a keyframe); zod: a ZOD Sequences root, --logs sequences of --frames 10 Hz "
+                        "scans of the VLS-128 and two short-range LiDARs (one annotated keyframe each); kitti: SemanticKITTI "
                         "sequences in KITTI's conventions (camera-frame poses, Tr in calib.txt, moving classes "
                         "252-259), the hdl64 preset by default")
-    p.add_argument("--version", default="v1.0-mini", choices=["v1.0-mini", "v1.0-trainval"],
+    p.add_argument("--version", default=None, choices=["v1.0-mini", "v1.0-trainval", *ZOD_VERSIONS],
                    help="--format nuscenes/truckscenes: the table version to write; scenes take its official scene names, "
-                        "train and val alternately (default v1.0-mini)")
+                        "train and val alternately (default v1.0-mini); --format zod: mini (default) or full")
     p.add_argument("--preset", default=None, choices=list_presets(),
                    help="LiDAR rig and scene (default: av2; waymo for --format waymo, hdl64 for --format kitti)")
     p.add_argument("--motion-distortion", action="store_true",
@@ -58,6 +62,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.preset is None:
         args.preset = DEFAULT_PRESET[args.format]
+    zod_version = args.version in ZOD_VERSIONS
+    if args.version is not None and zod_version != (args.format == "zod"):
+        raise ValueError(f"--version {args.version} is not a version of --format {args.format} "
+                         f"({'mini or full' if args.format == 'zod' else 'v1.0-mini or v1.0-trainval'})")
+    if args.version is None:
+        args.version = "mini" if args.format == "zod" else "v1.0-mini"
     if args.randomise and args.format != "av2":
         raise ValueError(f"--randomise is for --format av2 (the logs any training reads), not {args.format}")
     if args.format in ("waymo", "waymo-v2"):
@@ -66,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
         return _run_nuscenes(args)
     if args.format == "truckscenes":
         return _run_truckscenes(args)
+    if args.format == "zod":
+        return _run_zod(args)
     if args.format == "kitti":
         return _run_kitti(args)
     dirs = simulate_dataset(args.out_dir, args.logs, args.frames, seed=args.seed, preset=args.preset,
@@ -101,26 +113,38 @@ def _run_waymo(args: argparse.Namespace) -> int:
 def _run_nuscenes(args: argparse.Namespace) -> int:
     from deltaflow.sim.nuscenes_writer import KEYFRAME_EVERY, SWEEP_INTERVAL_US, simulate_nuscenes
 
-    return _run_scene_dataroot(args, simulate_nuscenes, "nuScenes", "LIDAR_TOP sweeps", SWEEP_INTERVAL_US,
-                               KEYFRAME_EVERY, no_distortion_why="nuScenes has no per-point times")
+    what = _keyframed("nuScenes", "LIDAR_TOP sweeps", SWEEP_INTERVAL_US, KEYFRAME_EVERY, args)
+    return _run_scene_dataroot(args, simulate_nuscenes, what, no_distortion_why="nuScenes has no per-point times")
 
 
 def _run_truckscenes(args: argparse.Namespace) -> int:
     from deltaflow.sim.truckscenes_writer import KEYFRAME_EVERY, LIDARS, SWEEP_INTERVAL_US, simulate_truckscenes
 
-    return _run_scene_dataroot(args, simulate_truckscenes, "TruckScenes", f"sweeps of {' + '.join(LIDARS)}",
-                               SWEEP_INTERVAL_US, KEYFRAME_EVERY, no_distortion_why="the sweeps are written deskewed")
+    what = _keyframed("TruckScenes", f"sweeps of {' + '.join(LIDARS)}", SWEEP_INTERVAL_US, KEYFRAME_EVERY, args)
+    return _run_scene_dataroot(args, simulate_truckscenes, what, no_distortion_why="the sweeps are written deskewed")
 
 
-def _run_scene_dataroot(args: argparse.Namespace, simulate, dataset: str, sweeps_what: str, sweep_interval_us: int,
-                        keyframe_every: int, no_distortion_why: str) -> int:
-    """--format nuscenes / truckscenes: ``simulate`` writes a dataroot of scenes with keyframes."""
+def _run_zod(args: argparse.Namespace) -> int:
+    from deltaflow.sim.zod_writer import simulate_zod
+
+    what = (f"ZOD sequence(s) × {args.frames} scans (100 ms apart, one annotated keyframe each; street of preset "
+            f"{args.preset})")
+    return _run_scene_dataroot(args, simulate_zod, what, no_distortion_why="ZOD's scans are pointwise compensated")
+
+
+def _keyframed(dataset: str, sweeps_what: str, sweep_interval_us: int, keyframe_every: int,
+               args: argparse.Namespace) -> str:
+    return (f"{dataset} scene(s) × {args.frames} {sweeps_what} ({sweep_interval_us / 1000:.0f} ms apart, a keyframe "
+            f"every {keyframe_every}; street of preset {args.preset})")
+
+
+def _run_scene_dataroot(args: argparse.Namespace, simulate, what: str, no_distortion_why: str) -> int:
+    """--format nuscenes / truckscenes / zod: ``simulate`` writes a dataroot of scenes (``what``: of which kind)."""
     if args.motion_distortion:
         raise ValueError(f"--format {args.format}: --motion-distortion is not supported ({no_distortion_why})")
     root, logs = simulate(args.out_dir, args.logs, args.frames, seed=args.seed, preset=args.preset,
                           version=args.version, progress=not args.no_progress)
-    print(f"wrote {len(logs)} {dataset} scene(s) × {args.frames} {sweeps_what} ({sweep_interval_us / 1000:.0f} ms "
-          f"apart, a keyframe every {keyframe_every}; street of preset {args.preset}) to {root} ({args.version}):")
+    print(f"wrote {len(logs)} {what} to {root} ({args.version}):")
     for log in logs:
         print(f"  {log.log_id}")
     print(f"next: deltaflow preprocess {args.format} {root} <H5_DIR> --version {args.version}")

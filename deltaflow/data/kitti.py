@@ -183,6 +183,8 @@ def read_labels(path: Path, kept_rows: np.ndarray) -> np.ndarray:
 _CATEGORY_OF = np.zeros(1 << 16, dtype=np.uint8)
 for _sem, _name in SEMANTIC_KITTI_TO_AV2.items():
     _CATEGORY_OF[_sem] = CATEGORY_TO_INDEX[_name]
+_LABELLED = np.ones(1 << 16, dtype=bool)
+_LABELLED[list(UNLABELLED_CLASSES)] = False
 
 
 def label_arrays(labels: np.ndarray, points: np.ndarray, ego1_SE3_ego0: np.ndarray, instances: dict) -> dict:
@@ -190,11 +192,12 @@ def label_arrays(labels: np.ndarray, points: np.ndarray, ego1_SE3_ego0: np.ndarr
     moving mask. ``instances`` numbers (semantic, instance) pairs over the sequence (1, 2, …)."""
     semantic = (labels & 0xFFFF).astype(np.int64)
     moving = (semantic >= MOVING_CLASSES.start) & (semantic < MOVING_CLASSES.stop)
-    labelled = ~np.isin(semantic, UNLABELLED_CLASSES)
+    labelled = _LABELLED[semantic]
     instance = np.zeros(len(labels), dtype=np.int16)
     keyed = (labels >> 16) > 0
-    for key in np.unique(labels[keyed]):
-        instance[labels == key] = instances.setdefault(int(key), min(len(instances) + 1, np.iinfo(np.int16).max))
+    keys, which = np.unique(labels[keyed], return_inverse=True)   # ascending, as numbered before
+    ids = [instances.setdefault(int(key), min(len(instances) + 1, np.iinfo(np.int16).max)) for key in keys]
+    instance[keyed] = np.asarray(ids, dtype=np.int16)[which]
     return {schema.FLOW: ego_flow(ego1_SE3_ego0, points).astype(np.float32),
             schema.FLOW_IS_VALID: labelled & ~moving,
             schema.FLOW_CATEGORY: _CATEGORY_OF[semantic],

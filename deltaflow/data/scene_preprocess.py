@@ -1,6 +1,7 @@
-"""The preprocessing driver of the nuScenes-schema datasets (nuScenes, MAN TruckScenes): a dataroot's
-scenes of the official splits → ``OUT/<split>/<scene>.h5``, one job of :mod:`deltaflow.data.ingest.driver`
-per scene. Each dataset gives its tables, its scene plan and its ``convert_scene``."""
+"""The preprocessing driver of the datasets with official train/val splits of scenes (nuScenes, MAN
+TruckScenes, ZOD): a dataroot's scenes of the official splits → ``OUT/<split>/<scene>.h5``, one job of
+:mod:`deltaflow.data.ingest.driver` per scene. Each dataset gives its scene plans and its ``convert_scene``
+(``plan_scenes`` makes the plans of the nuScenes-schema tables)."""
 from __future__ import annotations
 
 import time

@@ -36,15 +36,29 @@ def resolve_ground_method(method: str) -> str:
 @dataclass
 class GroundFit:
     """The per-frame fit of a log: a resolved method (linefit, ransac, none) and its threshold. ``vary_seed``:
-    frame i's RANSAC seed is ``seed + i`` (the one-log readers), else ``seed`` (Waymo, nuScenes)."""
+    frame i's RANSAC seed is ``seed + i`` (the one-log readers), else ``seed`` (Waymo, nuScenes).
+    ``linefit_params``: ``default`` (deltaflow places each frame's ground for linefit), or a dataset's name
+    (the reference's parameters for it, linefit run on the points as the reference holds them: a frame's
+    ``frame_SE3_points`` moves them there, e.g. nuScenes' LIDAR_TOP frame). ``below_m``: points lower than
+    this in that frame are ground too (the reference's TruckScenes and nuScenes rules)."""
 
     method: str
     threshold_m: float = 0.3
     seed: int = 0
     vary_seed: bool = True
+    linefit_params: str = "default"
+    below_m: float | None = None
 
-    def mask(self, points: np.ndarray, i: int) -> tuple[np.ndarray, str]:
-        return ground_mask(points, self.method, self.threshold_m, seed=self.seed + i if self.vary_seed else self.seed)
+    def mask(self, points: np.ndarray, i: int, frame_SE3_points: np.ndarray | None = None) -> tuple[np.ndarray, str]:
+        if frame_SE3_points is not None:
+            from deltaflow.geometry import transform_points
+
+            points = transform_points(frame_SE3_points, np.asarray(points, dtype=np.float64))
+        gm, used = ground_mask(points, self.method, self.threshold_m,
+                               seed=self.seed + i if self.vary_seed else self.seed, linefit_params=self.linefit_params)
+        if self.below_m is not None:
+            gm = gm | (np.asarray(points)[:, 2] < self.below_m)
+        return gm, used
 
 
 @dataclass

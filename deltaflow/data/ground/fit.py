@@ -2,9 +2,10 @@
 RANSAC plane fit per frame (robust to walls, cars and outliers), chosen by ``ground_mask``.
 
 linefit (Himmelsbach et al. 2010: line fits per angular segment, so slopes, kerbs and uneven roads
-stay ground) assumes the sensor at the origin 1.73 m above the ground (its Python binding's default).
-Frames in another frame (an ego frame at ground level, a sensor at another height) are shifted
-vertically for it by the height of their RANSAC plane under the origin; the mask is the same rows.
+stay ground) expects the sensor at the origin, above the ground by a set height; every frame (an ego
+frame at ground level, a sensor at any height) is shifted vertically so that its RANSAC plane lies
+1.73 m under the origin, as the reference's sensor frames do; the mask is the same rows. Its parameters
+and the one thread it runs on: ``linefit_segmenter``.
 
 Planes through 3 random points are scored by their inlier count (|distance| ≤ threshold) among the
 lower half of the points (ground is the lowest large surface), keeping only near-horizontal
@@ -43,9 +44,10 @@ def fit_ground_plane(points: np.ndarray, threshold_m: float = 0.3, iterations: i
     best = int(np.argmax(inlier_counts(score_pts, n, d, threshold_m)))
     plane = np.append(n[best], d[best])
     inliers = low[np.abs(low @ plane[:3] + plane[3]) <= threshold_m]
-    if len(inliers) >= 3:  # least-squares refinement: normal = smallest singular vector
+    if len(inliers) >= 3:  # least-squares refinement: normal = the scatter matrix's smallest eigenvector
         centre = inliers.mean(axis=0)
-        normal = np.linalg.svd(inliers - centre, full_matrices=False)[2][-1]
+        centred = inliers - centre
+        normal = np.linalg.eigh(centred.T @ centred)[1][:, 0]   # = the smallest singular vector, 4× faster
         if normal[2] < 0:
             normal = -normal
         if normal[2] >= np.cos(np.deg2rad(max_tilt_deg)):
@@ -65,10 +67,10 @@ def inlier_counts(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, 
     other rows): on 150 simulated 128k-point scans, 3 frames got a plane whose linefit mask differs in 2–7
     points from the whole-matrix version; the other sources' outputs were the same bits."""
     k = len(normals)
-    counts = np.zeros(k, dtype=np.int64)
     nt = np.ascontiguousarray(normals.T)
     dist = np.empty((min(SCORE_CHUNK, len(points)), k))
     near = np.empty(dist.shape, dtype=bool)
+    tally = np.zeros(dist.shape, dtype=np.uint32)   # per row of a block; summed once at the end
     for start in range(0, len(points), SCORE_CHUNK):
         block = points[start:start + SCORE_CHUNK]
         e, b = dist[:len(block)], near[:len(block)]
@@ -76,8 +78,8 @@ def inlier_counts(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, 
         e += offsets
         np.abs(e, out=e)
         np.less_equal(e, threshold_m, out=b)
-        counts += b.sum(axis=0)
-    return counts
+        tally[:len(block)] += b
+    return tally.sum(axis=0, dtype=np.int64)
 
 
 def ground_mask_ransac(points: np.ndarray, threshold_m: float = 0.3, seed: int = 0, **kwargs) -> np.ndarray:
@@ -86,32 +88,39 @@ def ground_mask_ransac(points: np.ndarray, threshold_m: float = 0.3, seed: int =
     return signed <= threshold_m  # within the band or below the plane
 
 
-LINEFIT_SENSOR_HEIGHT_M = 1.73   # what the linefit binding's default parameters assume
+LINEFIT_GROUND_DEPTH_M = 1.73   # each frame's plane, under the origin: 0.05 m below the default parameters' 1.68 m
 
 
 def ground_mask_linefit(points: np.ndarray, threshold_m: float = 0.3, seed: int = 0) -> tuple[np.ndarray, str]:
-    """(ground mask, method used). linefit's ground points, the frame shifted so that its ground lies
-    1.73 m under the origin; where linefit finds less than half the ground the RANSAC plane finds (a
-    sparse cloud: too few points per angular segment for its line fits), the plane's mask instead."""
-    from linefit import ground_seg
+    """(ground mask, method used). linefit's ground points (its default parameters), the frame shifted so
+    that its RANSAC plane lies 1.73 m under the origin; where linefit finds less than half the ground the
+    plane finds (a sparse cloud: too few points per angular segment for its line fits), the plane's mask."""
+    from deltaflow.data.ground.linefit_segmenter import linefit_ground
 
     p = np.asarray(points, dtype=np.float64)
     plane = fit_ground_plane(p, threshold_m=threshold_m, seed=seed)
     signed = p @ plane[:3] + plane[3]
     plane_mask = signed <= threshold_m
     shifted = p.copy()
-    shifted[:, 2] -= -plane[3] / plane[2] + LINEFIT_SENSOR_HEIGHT_M   # plane height under the origin → −1.73 m
-    mask = np.asarray(ground_seg().run(shifted), dtype=bool)
+    shifted[:, 2] -= -plane[3] / plane[2] + LINEFIT_GROUND_DEPTH_M   # the plane's height under the origin → −1.73 m
+    mask = linefit_ground(shifted)
     if mask.sum() < 0.5 * (np.abs(signed) <= threshold_m).sum():
         return plane_mask, "ransac"
     return mask, "linefit"
 
 
-def ground_mask(points: np.ndarray, method: str, threshold_m: float = 0.3, seed: int = 0) -> tuple[np.ndarray, str]:
-    """(ground mask, method used) of one frame by a resolved method (linefit, ransac or none); linefit
-    falls back to the RANSAC plane on frames it cannot fit (see ``ground_mask_linefit``)."""
+def ground_mask(points: np.ndarray, method: str, threshold_m: float = 0.3, seed: int = 0,
+                linefit_params: str = "default") -> tuple[np.ndarray, str]:
+    """(ground mask, method used) of one frame by a resolved method (linefit, ransac or none). linefit with
+    its default parameters: on the frame shifted to its RANSAC plane, falling back to the plane on frames it
+    cannot fit (``ground_mask_linefit``); with a dataset's parameters (``linefit_segmenter``): the reference's
+    rule for that dataset, linefit on the points as given (its sensor or ego frame), nothing else."""
     if method == "none" or len(points) < 3:
         return np.zeros(len(points), dtype=bool), "none"
+    if method == "linefit" and linefit_params != "default":
+        from deltaflow.data.ground.linefit_segmenter import linefit_ground
+
+        return linefit_ground(points, linefit_params), "linefit"
     if method == "linefit":
         return ground_mask_linefit(points, threshold_m, seed)
     if method == "ransac":

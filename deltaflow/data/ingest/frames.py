@@ -28,6 +28,7 @@ class Frame:
     pose: np.ndarray
     arrays: dict[str, np.ndarray] = field(default_factory=dict)  # further per-frame datasets (lidar_id, eval_mask…)
     ground: np.ndarray | None = None     # from a map raster; None: the log's ground fit
+    ground_frame: np.ndarray | None = None   # 4×4 from the points' frame to the one the ground fit works in
     where: str | None = None             # names the frame in a coordinate error; None: the source checked them
     dropped: int = 0                     # NaN/Inf rows the source dropped
     precise: np.ndarray | None = None    # the points at the source's precision, where ``points`` are rounded

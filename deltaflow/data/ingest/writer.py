@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from deltaflow.atomic_write import discard
@@ -59,7 +60,18 @@ class LogResult(StrictModel):
 
 def write_log(plan: LogPlan, out_path: str | Path, *, trust_poses: bool = False, compression: str | None = None,
               on_frame: Callable[[], None] | None = None, progress: bool = False) -> LogResult:
-    """Write ``out_path`` from ``plan``; raises ``plan.error`` (one line) on bad input, leaving no new file."""
+    """Write ``out_path`` from ``plan``; raises ``plan.error`` (one line) on bad input, leaving no new file.
+
+    BLAS runs on one thread meanwhile (restored after): its products here are (N, 3) × (3, 3) and smaller,
+    where more threads finish no sooner and spin (a KITTI sequence took 2× the CPU time for the same wall
+    time), and the pool's workers are the parallelism."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _write_log(plan, out_path, trust_poses=trust_poses, compression=compression, on_frame=on_frame,
+                          progress=progress)
+
+
+def _write_log(plan: LogPlan, out_path: str | Path, *, trust_poses: bool, compression: str | None,
+               on_frame: Callable[[], None] | None, progress: bool) -> LogResult:
     t0 = time.perf_counter()
     n, where, error = len(plan.stamps), plan.where, plan.error
     fmt, per_second = TIME_UNITS[plan.time_unit]
@@ -97,7 +109,7 @@ def write_log(plan: LogPlan, out_path: str | Path, *, trust_poses: bool = False,
             if cur.ground is not None:
                 gm, used = cur.ground, "map"
             else:
-                gm, used = plan.ground.mask(precise, i)
+                gm, used = plan.ground.mask(precise, i, cur.ground_frame)
             tally.add(used)
             arrays = {schema.LIDAR: cur.points, schema.GROUND_MASK: gm, schema.POSE: cur.pose, **cur.arrays}
             if nxt is not None and timing.has_successor(i):   # never a pair across a gap

@@ -7,7 +7,8 @@ the last kept one and ≥ 75 ms before the next keyframe, which at 20 Hz keeps e
 :mod:`deltaflow.data.nuscenes.flow`; the others have points, ground and poses only, as in the
 reference (train: 27,392 labelled of 137,575 frames). Points are moved from the LIDAR_TOP frame into
 the ego frame (``world_SE3_ego`` poses, as every deltaflow file); the ego's own roof returns are
-dropped. Labelled frames also get ``eval_mask`` = not ground (no official masks exist), so the eval
+dropped. Ground: the reference's rule, in the LIDAR_TOP frame (docs/nuscenes.md). Labelled frames also
+get ``eval_mask`` = not ground (no official masks exist), so the eval
 index is every labelled keyframe. Group keys are the nuScenes timestamps in microseconds.
 """
 from __future__ import annotations
@@ -26,8 +27,10 @@ from deltaflow.data.ingest.frames import TIME_UNITS, Frame, LogPlan
 from deltaflow.data.ingest.writer import LogResult, write_log
 from deltaflow.data.nuscenes.flow import NuScenesGTOptions, ego_return_mask, keyframe_pair_labels
 from deltaflow.data.nuscenes.tables import Box, NuScenesError, Sweep, read_pcd_bin, sensor_to_ego
+from deltaflow.geometry import inverse_se3
 
 FRAME_RATE_HZ = 10.0
+GROUND_BELOW_SENSOR_M = -1.82   # the reference's rule: LIDAR_TOP-frame z below this is ground too
 MIN_SPACING_US = 75_000      # kept sweeps are ≥ 75 ms apart: every second one of a 20 Hz stream
 ATTR_TIMESTAMP_UNIT = "timestamp_unit"
 ATTR_SPLIT = "split"
@@ -99,9 +102,12 @@ def convert_scene(plan: ScenePlan, out_path: str | Path, options: NuScenesGTOpti
         if not s.path.is_file():
             raise NuScenesError(f"{s.path}: missing LIDAR_TOP point file (sample_data {s.token} of {where})")
 
+    reference_ground = options.ground_rule == "reference"
+
     def frames():
-        for s in sweeps:
-            yield Frame(read_frame(s, options), s.world_SE3_ego, data=s)
+        for s in sweeps:    # the reference's ground: in the LIDAR_TOP frame
+            yield Frame(read_frame(s, options), s.world_SE3_ego, data=s,
+                        ground_frame=inverse_se3(s.ego_SE3_sensor) if reference_ground else None)
 
     attrs = LogAttrs(source=f"nuscenes-{plan.version}:{plan.name}", gt_options=options.model_dump_json(),
                      source_num_sweeps=len(plan.sweeps), frame_rate_hz=FRAME_RATE_HZ, has_eval_mask=True,
@@ -109,7 +115,8 @@ def convert_scene(plan: ScenePlan, out_path: str | Path, options: NuScenesGTOpti
                             "deltaflow_version": deltaflow.__version__})
     log = LogPlan(where=where, error=NuScenesError, stamps=stamps, keys=stamps, names=[s.path.name for s in sweeps],
                   time_unit="us", attrs=attrs, frames=frames,
-                  ground=GroundFit(method, options.ground_threshold_m, vary_seed=False),
+                  ground=GroundFit(method, options.ground_threshold_m, vary_seed=False,
+                                   **(dict(linefit_params="nuscenes", below_m=GROUND_BELOW_SENSOR_M) if reference_ground else {})),
                   labels=keyframe_pair_labels(plan.boxes, plan.instance_ids, options),
                   check_points=lambda i: read_frame(sweeps[i], options),
                   poses=np.stack([s.world_SE3_ego for s in sweeps]), timing=timing)

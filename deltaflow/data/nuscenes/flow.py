@@ -16,6 +16,8 @@ height (1.0: nuScenes boxes stand on the road, and a taller box would take road 
 """
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 from pydantic import Field
 from scipy.spatial.transform import Rotation
@@ -36,6 +38,9 @@ class NuScenesGTOptions(StrictModel):
     min_box_points: int = Field(5, ge=0)        # boxes with num_lidar_pts ≤ this: their points are not valid
     ground: str = "linefit"                     # linefit | ransac | none (deltaflow.data.ground)
     ground_threshold_m: float = Field(0.3, ge=0.0)
+    # reference: the reference's rule for the dataset (its linefit parameters, its frame, its low points);
+    # deltaflow: linefit's default parameters on the frame placed at its RANSAC plane (deltaflow.data.ground)
+    ground_rule: Literal["reference", "deltaflow"] = "reference"
     remove_ego_returns: bool = True             # drop returns off the ego's own roof (the reference's box)
 
 

@@ -6,8 +6,9 @@ Frames are the sweeps of the first selected LiDAR (the reference timeline; Truck
 sweep closest in time (within half a frame); its points go through its own calibration and ego pose
 into the reference sweep's ego frame (the reference uses the reference sweep's pose for all: the same
 where the sweeps are simultaneous). ``lidar_id`` is the LiDAR's position in the selection. The truck's
-own returns (a box around the ego origin, the reference's 14 × 4 m) are dropped. Ground: the fit
-(linefit) or below ``ground_below_m`` in the ego frame (the reference's rule for TruckScenes).
+own returns (a box around the ego origin, the reference's 14 × 4 m) are dropped. Ground: the reference's
+rule for TruckScenes, linefit with its truckscenes parameters on the ego-frame points, or below
+``ground_below_m``.
 Keyframes get box labels for the pair (keyframe, next frame): the reference's
 (:mod:`deltaflow.data.truckscenes.flow`, default) or the next-box rule of :mod:`deltaflow.data.nuscenes.flow`
 (``box_flow``); the others have points, ground and poses only.
@@ -57,19 +58,6 @@ class TruckScenesGTOptions(NuScenesGTOptions):
         if not v or unknown or len(set(v)) != len(v):
             raise ValueError(f"lidars must be distinct names of {', '.join(LIDARS)}; got {', '.join(v) or 'none'}")
         return v
-
-
-@dataclass
-class GroundFitBelow(GroundFit):
-    """The log's ground fit, or a point below ``below_m``."""
-
-    below_m: float | None = None
-
-    def mask(self, points: np.ndarray, i: int) -> tuple[np.ndarray, str]:
-        gm, used = super().mask(points, i)
-        if self.below_m is not None:
-            gm = gm | (np.asarray(points)[:, 2] < self.below_m)
-        return gm, used
 
 
 @dataclass
@@ -168,8 +156,8 @@ def convert_scene(plan: ScenePlan, out_path: str | Path, options: TruckScenesGTO
                             "deltaflow_version": deltaflow.__version__})
     log = LogPlan(where=where, error=TruckScenesError, stamps=stamps, keys=stamps, names=[s.path.name for s in refs],
                   time_unit="us", attrs=attrs, frames=frames,
-                  ground=GroundFitBelow(method, options.ground_threshold_m, vary_seed=False,
-                                        below_m=options.ground_below_m),
+                  ground=GroundFit(method, options.ground_threshold_m, vary_seed=False, below_m=options.ground_below_m,
+                                   linefit_params="truckscenes" if options.ground_rule == "reference" else "default"),
                   labels=keyframe_pair_labels(plan.boxes, plan.instance_ids, options,
                                               reference_flow_labels if options.box_flow == "reference"
                                               else compute_flow_labels),

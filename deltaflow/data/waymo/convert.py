@@ -86,7 +86,11 @@ def point_boxes(frame: WaymoFrame, margin_m: float) -> np.ndarray:
     of the point's class (1..4), or of any class for a point without a flow label (class −1).
 
     Each box measures only the points of a cube around it that holds every point within ``margin_m``
-    of it (``PointGrid``): the others are farther, so the result is that of measuring every point."""
+    of it (``PointGrid``): the others are farther, so the result is that of measuring every point.
+    Kept on the frame: each frame is f1 of one pair and f0 of the next."""
+    cached = frame.point_boxes.get(margin_m)
+    if cached is not None:
+        return cached
     out = np.full(len(frame.points), -1, dtype=np.int64)
     best = np.full(len(frame.points), np.inf)
     grid = PointGrid(frame.points) if frame.boxes else None
@@ -104,7 +108,17 @@ def point_boxes(frame: WaymoFrame, margin_m: float) -> np.ndarray:
         take = (dist <= margin_m) & (dist < best[idx])
         best[idx[take]] = dist[take]
         out[idx[take]] = j
+    frame.point_boxes[margin_m] = out
     return out
+
+
+def members_by_box(box_of: np.ndarray, num_boxes: int) -> list[np.ndarray]:
+    """For each box j, the ascending indices i with ``box_of[i] == j`` (−1: no box): one sort, not a pass
+    over every point per box."""
+    inside = np.flatnonzero(box_of >= 0)
+    order = inside[np.argsort(box_of[inside], kind="stable")]
+    bounds = np.searchsorted(box_of[order], np.arange(num_boxes + 1))
+    return [order[bounds[j]:bounds[j + 1]] for j in range(num_boxes)]
 
 
 def _kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
@@ -135,15 +149,14 @@ def box_motions(f0: WaymoFrame, f1: WaymoFrame, boxes1: np.ndarray, dt_s: float)
     ``laser_labels`` boxes) and the translation that fits the points on average: (M, False).
     """
     out = {}
-    world = apply_rigid(f1.pose, f1.points)
+    rows = np.flatnonzero((f1.flow_class >= 1) & (boxes1 >= 0))     # the labelled points of boxes: all it uses
+    world = apply_rigid(f1.pose, f1.points[rows])
     R1 = np.eye(4)
     R1[:3, :3] = f1.pose[:3, :3]
-    prev = world - apply_rigid(R1, f1.velocity.astype(np.float64) * dt_s)
-    labelled = f1.flow_class >= 1
+    prev = world - apply_rigid(R1, f1.velocity[rows].astype(np.float64) * dt_s)
     heading0 = {b.track_id: _world_heading(f0.pose, b.heading) for b in f0.boxes}
-    for j, box in enumerate(f1.boxes):
-        m = labelled & (boxes1 == j)
-        if not m.any():
+    for box, m in zip(f1.boxes, members_by_box(boxes1[rows], len(f1.boxes))):
+        if not len(m):
             continue
         M = _kabsch(prev[m], world[m])
         exact = M is not None
@@ -171,6 +184,7 @@ def pair_labels(f0: WaymoFrame, f1: WaymoFrame, tracks: dict[str, int], options:
     cls = f0.flow_class.astype(np.int64)
     nlz = f0.in_no_label_zone
     boxes0 = point_boxes(f0, options.instance_margin_m)
+    members0 = members_by_box(boxes0, len(f0.boxes))
     instance = np.zeros(len(p), dtype=np.int16)
     category = waymo_category(f0.flow_class)
     v = f0.velocity.astype(np.float64)
@@ -185,9 +199,9 @@ def pair_labels(f0: WaymoFrame, f1: WaymoFrame, tracks: dict[str, int], options:
     else:
         valid = (cls == 0) & ~nlz
         motions = box_motions(f0, f1, point_boxes(f1, options.instance_margin_m), dt)
-        for j, box in enumerate(f0.boxes):
-            m = (boxes0 == j) & ~nlz
-            if not m.any():
+        for box, members in zip(f0.boxes, members0):
+            m = members[~nlz[members]]
+            if not len(m):
                 continue
             category[m] = _CLASS_LUT[box.label_type + 1]
             if box.track_id in motions:      # the box's motion t → t+1, from frame t+1's labels
@@ -195,10 +209,9 @@ def pair_labels(f0: WaymoFrame, f1: WaymoFrame, tracks: dict[str, int], options:
                 flow[m] = apply_rigid(inverse_se3(f1.pose) @ M @ f0.pose, p[m]) - p[m]
                 valid[m] = True
             # else: no labelled point of this box at t+1 (gone, or unseen): its motion is unknown, not valid
-    for j, box in enumerate(f0.boxes):
-        m = boxes0 == j
-        if m.any():
-            instance[m] = tracks.setdefault(box.track_id, len(tracks) + 1)
+    for box, members in zip(f0.boxes, members0):
+        if len(members):
+            instance[members] = tracks.setdefault(box.track_id, len(tracks) + 1)
     return {schema.FLOW: flow.astype(np.float32), schema.FLOW_IS_VALID: valid, schema.FLOW_CATEGORY: category,
             schema.FLOW_INSTANCE: instance, schema.EGO_MOTION: T}
 

@@ -115,6 +115,15 @@ def rigid_agents(log: TimedLog, sweep: int) -> set[int]:
     return out
 
 
+def run_preprocess(capsys, source: str, *argv) -> tuple[int, str, str]:
+    """``deltaflow preprocess SOURCE ARGV… --no-progress``: (exit code, stdout, stderr)."""
+    from deltaflow.cli.main import main
+
+    code = main(["preprocess", source, *map(str, argv), "--no-progress"])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
 def copy_root(src: Path, dst: Path) -> Path:
     """Tables copied (to edit), point files linked (cheap; unlink one to break it)."""
     for dirpath, _, files in os.walk(src):

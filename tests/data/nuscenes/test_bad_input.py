@@ -3,9 +3,8 @@ import json
 
 import pytest
 
-from deltaflow.cli.main import main
 from deltaflow.sim.nuscenes_writer import simulate_nuscenes
-from tests.data.nuscenes.helpers import copy_root
+from tests.data.nuscenes.helpers import copy_root, run_preprocess
 
 
 @pytest.fixture(scope="module")
@@ -15,9 +14,7 @@ def source(tmp_path_factory):
 
 
 def run(capsys, *argv):
-    code = main(["preprocess", "nuscenes", *map(str, argv), "--no-progress"])
-    out, err = capsys.readouterr()
-    return code, out, err
+    return run_preprocess(capsys, "nuscenes", *argv)
 
 
 def test_missing_table(source, tmp_path, capsys):

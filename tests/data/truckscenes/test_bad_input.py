@@ -2,9 +2,8 @@
 import numpy as np
 import pytest
 
-from deltaflow.cli.main import main
 from deltaflow.sim.truckscenes_writer import simulate_truckscenes
-from tests.data.nuscenes.helpers import copy_root
+from tests.data.nuscenes.helpers import copy_root, run_preprocess
 
 
 @pytest.fixture(scope="module")
@@ -14,9 +13,7 @@ def source(tmp_path_factory):
 
 
 def run(capsys, *argv):
-    code = main(["preprocess", "truckscenes", *map(str, argv), "--no-progress"])
-    out, err = capsys.readouterr()
-    return code, out, err
+    return run_preprocess(capsys, "truckscenes", *argv)
 
 
 def test_missing_table(source, tmp_path, capsys):
