@@ -132,6 +132,15 @@ def se3_from_rt(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return T
 
 
+def interpolate_rigid(A: np.ndarray, B: np.ndarray, w: float) -> np.ndarray:
+    """The pose a fraction ``w`` from A to B: translation linear, rotation by slerp (the shorter arc) — how
+    pose streams are read between their samples (bag odometry, ZOD's ego motion)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    rot = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([A[:3, :3], B[:3, :3]])))([w]).as_matrix()[0]
+    return se3_from_rt(rot, (1 - w) * A[:3, 3] + w * B[:3, 3])
+
+
 def _check_shape(T: np.ndarray) -> None:
     if T.shape[-2:] != (4, 4):
         raise ValueError(f"expected a 4x4 transform, got shape {T.shape}")

@@ -30,7 +30,7 @@ from deltaflow.data.ground import GroundFit, resolve_ground_method
 from deltaflow.data.ingest.attrs import FitGroundOptions, LogAttrs
 from deltaflow.data.ingest.frames import TIME_UNITS, Frame, LogPlan
 from deltaflow.data.ingest.writer import replacing, write_log
-from deltaflow.geometry import quat_to_rotation, se3_from_rt
+from deltaflow.geometry import interpolate_rigid, quat_to_rotation, se3_from_rt
 
 logger = logging.getLogger(__name__)
 
@@ -127,8 +127,6 @@ class PoseTrack:
 
     def at(self, stamp: int, where: str) -> np.ndarray:
         """The pose at ``stamp``: translation interpolated linearly, rotation by slerp."""
-        from scipy.spatial.transform import Rotation, Slerp
-
         s = self.stamps
         if stamp < s[0] or stamp > s[-1]:
             raise BagDataError(f"{where}: stamp {stamp} is outside the poses' time span ({s[0]} … {s[-1]}): no pose "
@@ -137,9 +135,7 @@ class PoseTrack:
         if s[j] == stamp:
             return self.poses[j].copy()
         a, b = j - 1, j
-        w = (stamp - s[a]) / (s[b] - s[a])
-        rot = Slerp([0.0, 1.0], Rotation.from_matrix(self.poses[[a, b], :3, :3]))([w]).as_matrix()[0]
-        return se3_from_rt(rot, (1 - w) * self.poses[a, :3, 3] + w * self.poses[b, :3, 3])
+        return interpolate_rigid(self.poses[a], self.poses[b], (stamp - s[a]) / (s[b] - s[a]))
 
 
 def _track(stamps, poses, where: str) -> PoseTrack:

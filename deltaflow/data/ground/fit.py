@@ -117,12 +117,12 @@ def ground_mask(points: np.ndarray, method: str, threshold_m: float = 0.3, seed:
     rule for that dataset, linefit on the points as given (its sensor or ego frame), nothing else."""
     if method == "none" or len(points) < 3:
         return np.zeros(len(points), dtype=bool), "none"
-    if method == "linefit" and linefit_params != "default":
+    if method == "linefit":
+        if linefit_params == "default":
+            return ground_mask_linefit(points, threshold_m, seed)
         from deltaflow.data.ground.linefit_segmenter import linefit_ground
 
         return linefit_ground(points, linefit_params), "linefit"
-    if method == "linefit":
-        return ground_mask_linefit(points, threshold_m, seed)
     if method == "ransac":
         return ground_mask_ransac(points, threshold_m, seed=seed), "ransac"
     raise ValueError(f"ground method must be linefit, ransac or none, got {method!r}")

@@ -116,7 +116,8 @@ def convert_scene(plan: ScenePlan, out_path: str | Path, options: NuScenesGTOpti
     log = LogPlan(where=where, error=NuScenesError, stamps=stamps, keys=stamps, names=[s.path.name for s in sweeps],
                   time_unit="us", attrs=attrs, frames=frames,
                   ground=GroundFit(method, options.ground_threshold_m, vary_seed=False,
-                                   **(dict(linefit_params="nuscenes", below_m=GROUND_BELOW_SENSOR_M) if reference_ground else {})),
+                                   linefit_params="nuscenes" if reference_ground else "default",
+                                   below_m=GROUND_BELOW_SENSOR_M if reference_ground else None),
                   labels=keyframe_pair_labels(plan.boxes, plan.instance_ids, options),
                   check_points=lambda i: read_frame(sweeps[i], options),
                   poses=np.stack([s.world_SE3_ego for s in sweeps]), timing=timing)

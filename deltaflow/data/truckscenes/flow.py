@@ -39,12 +39,13 @@ def reference_flow_labels(points_ego0: np.ndarray, world_SE3_ego0: np.ndarray, w
     dt = (t1_us - t0_us) * 1e-6
     index = PointGrid(p0) if boxes else None
     ego0_R_world = world_SE3_ego0[:3, :3].T
+    ego0_SE3_world = inverse_se3(world_SE3_ego0)
     for box in boxes:
         if np.isnan(box.velocity).any():
             continue
         v = ego0_R_world @ box.velocity
         size = box.size_lwh + np.array([np.linalg.norm(v) * dt / 2, 0.0, HEIGHT_GROWTH_M])
-        inside = points_in_box(index, p0, inverse_se3(world_SE3_ego0) @ box.world_SE3_box,
+        inside = points_in_box(index, p0, ego0_SE3_world @ box.world_SE3_box,
                                size * options.box_scale_lw)
         category[inside] = CATEGORY_TO_INDEX[REFERENCE_TO_AV2[box.category]]
         if len(inside) <= options.min_box_points:

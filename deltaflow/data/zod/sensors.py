@@ -11,6 +11,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from deltaflow.data.zod.records import ZodError, read_json, time_us
+from deltaflow.geometry import interpolate_rigid
 
 # The fields of a scan and their dtypes, as ZOD writes them (timestamp: µs after the scan's core time).
 SCAN_FIELDS = {"x": np.float32, "y": np.float32, "z": np.float32, "timestamp": np.int64, "intensity": np.uint8,
@@ -106,14 +107,7 @@ class EgoMotion:
         if len(exact):
             return self.poses[exact[0]].copy()
         i = int(np.clip(np.searchsorted(ts, t, side="right"), 1, len(ts) - 1))
-        a, b = self.poses[i - 1], self.poses[i]
-        f = (t - ts[i - 1]) / (ts[i] - ts[i - 1])
-        Ra = Rotation.from_matrix(a[:3, :3])
-        step = (Ra.inv() * Rotation.from_matrix(b[:3, :3])).as_rotvec()
-        out = np.eye(4)
-        out[:3, :3] = (Ra * Rotation.from_rotvec(f * step)).as_matrix()
-        out[:3, 3] = a[:3, 3] + f * (b[:3, 3] - a[:3, 3])
-        return out
+        return interpolate_rigid(self.poses[i - 1], self.poses[i], (t - ts[i - 1]) / (ts[i] - ts[i - 1]))
 
 
 @dataclass
